@@ -1,0 +1,27 @@
+# Root config. One group per folder; `scale` (smoke | default | paper) comes last so it can
+# resize every other group. Override anything from the command line, e.g.
+#   python -m pipeline.collect scale=smoke collect.seed=3
+defaults:
+  - sim: pyflyt
+  - track: circle
+  - expert: pursuit
+  - collect: base
+  - fly: base
+  - tracking: mlflow
+  - scale: default
+  - _self_
+
+seed: 0
+force: false            # recompute a stage even when a finished output with the same config exists
+paths:
+  datasets: datasets/${scale.name}
+
+# Normalisation ranges of the labels (reference: Bonatti et al. 2019). Gate pose is
+# (r [m], theta [rad], psi [rad], phi [rad]); commands are (vx, vy, vz [m/s], yaw_rate [rad/s]).
+normalisation:
+  gate_pose:
+    low: [0.1, -0.6676, 0.9032, -1.5708]    # r, theta = -38.25 deg, psi = 51.75 deg, phi = -90 deg
+    high: [20.0, 0.6676, 2.2384, 1.5708]    # r, theta = +38.25 deg, psi = 128.25 deg, phi = +90 deg
+  commands:
+    low: ${sim.command.low}
+    high: ${sim.command.high}

@@ -1,0 +1,15 @@
+# @package _global_
+# Seconds to a few minutes: tests and CI.
+scale:
+  name: smoke
+collect:
+  perception:
+    images: 300
+    shard_size: 100
+  policy:
+    images: 300
+    laps: 1
+fly:
+  tracks: 1
+track:
+  laps: 1
