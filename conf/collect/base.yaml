@@ -4,7 +4,7 @@ workers: 2
 perception:
   images: 60000
   shard_size: 500        # images per work unit; shards are seeded by index, so output ignores `workers`
-  distance: [0.5, 12.0]  # m from the gate centre
+  distance: [0.5, 8.0]   # m from the gate centre (the next gate is at most ~7 m away in flight)
   bearing_deg: 60.0      # max angle between the gate's normal and the line from the gate to the drone
   height: [-1.5, 1.5]    # m, relative to the gate centre
   roll_pitch_deg: 18.0
@@ -17,7 +17,7 @@ policy:
   radius_noise: 1.0
   height_noise: 1.0
   perturbation:          # Ornstein-Uhlenbeck noise on the executed command; labels stay the expert's
-    sigma: [1.0, 1.0, 0.6, 0.4]
+    sigma: [0.6, 0.6, 0.3, 0.25]
     tau_s: 0.5           # noise correlation time
     on_fraction: 0.5     # fraction of time the noise is switched on
     burst_s: 1.0         # mean length of an on (or off) burst

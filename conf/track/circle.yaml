@@ -9,7 +9,7 @@ laps: 4                  # 4 laps x 8 gates = 32 gates, the paper's maximum
 seed: 0
 gate:
   opening: 1.2           # inner side of the square frame, m
-  bar: 0.1               # frame bar thickness, m
+  bar: 0.15              # frame bar thickness, m
   color: [1.0, 0.35, 0.0, 1.0]
 levels:
   - [0.0, 0.0]

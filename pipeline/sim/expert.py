@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pipeline.sim.geometry import wrap_angle, world_to_heading
+from pipeline.sim.geometry import world_to_heading, wrap_angle
 from pipeline.sim.track import Track
 from pipeline.sim.world import VehicleState
 

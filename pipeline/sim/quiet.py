@@ -1,6 +1,6 @@
-"""Silence the banners pybullet and PyFlyt write straight to file descriptor 1.
+"""Silence the banners pybullet and PyFlyt write straight to the process's file descriptors.
 
-They would otherwise interleave with the JSON lines and progress bars the stages print.
+They would otherwise interleave with the JSON lines, errors and progress bars the stages print.
 """
 
 from __future__ import annotations
@@ -11,16 +11,21 @@ import sys
 
 
 @contextlib.contextmanager
-def quiet_stdout():
-    sys.stdout.flush()
-    saved = os.dup(1)
+def quiet_fd(fd: int):
+    stream = sys.stdout if fd == 1 else sys.stderr
+    stream.flush()
+    saved = os.dup(fd)
     try:
         with open(os.devnull, "w") as devnull:
-            os.dup2(devnull.fileno(), 1)
+            os.dup2(devnull.fileno(), fd)
             try:
                 yield
             finally:
-                sys.stdout.flush()
-                os.dup2(saved, 1)
+                stream.flush()
+                os.dup2(saved, fd)
     finally:
         os.close(saved)
+
+
+def quiet_stdout():
+    return quiet_fd(1)

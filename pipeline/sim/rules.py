@@ -14,9 +14,9 @@ from pipeline.sim.track import Gate, Track
 
 
 class Outcome(enum.Enum):
-    PASSED = "passed"              # crossed the next gate's plane forwards, inside the opening
-    OUTSIDE = "missed_outside"     # crossed the next gate's plane forwards, outside the opening
-    BACKWARDS = "missed_backwards" # flew back through the opening of the next gate
+    PASSED = "passed"  # crossed the next gate's plane forwards, inside the opening
+    OUTSIDE = "missed_outside"  # crossed the next gate's plane forwards, outside the opening
+    BACKWARDS = "missed_backwards"  # flew back through the opening of the next gate
     OUT_OF_ORDER = "out_of_order"  # flew through the opening of a gate that is not next
 
 

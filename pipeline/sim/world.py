@@ -74,12 +74,15 @@ class Ending(enum.Enum):
     TIME_LIMIT = "time_limit"
 
 
+ENDINGS = tuple(Ending)
+
+
 @dataclass(frozen=True)
 class VehicleState:
-    position: np.ndarray      # world, m
-    rpy: np.ndarray           # roll, pitch, yaw, rad
-    velocity: np.ndarray      # world, m/s
-    body_rates: np.ndarray    # body angular velocity, rad/s
+    position: np.ndarray  # world, m
+    rpy: np.ndarray  # roll, pitch, yaw, rad
+    velocity: np.ndarray  # world, m/s
+    body_rates: np.ndarray  # body angular velocity, rad/s
 
     def as_vector(self) -> np.ndarray:
         return np.concatenate([self.position, self.rpy, self.velocity, self.body_rates])
@@ -87,9 +90,9 @@ class VehicleState:
 
 @dataclass(frozen=True)
 class StepResult:
-    gates_passed: int             # during this step
+    gates_passed: int  # during this step
     ending: Ending | None
-    outcome: Outcome | None       # the rule decision that ended the episode, if any
+    outcome: Outcome | None  # the rule decision that ended the episode, if any
 
     @property
     def terminated(self) -> bool:
@@ -201,6 +204,11 @@ class RacingWorld:
     def render(self, state: VehicleState | None = None) -> np.ndarray:
         state = state or self.state()
         return self.camera.capture(self.aviary, state.position, state.rpy)
+
+    def park_vehicle(self) -> None:
+        """Move the drone below the ground plane, out of every camera's view (perception data)."""
+        drone = self.aviary.drones[0]
+        self.aviary.resetBasePositionAndOrientation(drone.Id, [0.0, 0.0, -5.0], [0, 0, 0, 1])
 
     def render_from(self, position: np.ndarray, rpy: np.ndarray) -> np.ndarray:
         """Render from an arbitrary pose (perception data: no flight needed)."""

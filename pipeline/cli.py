@@ -1,0 +1,29 @@
+"""Thin command-line wrapper: Hydra-style overrides in, one-line errors out."""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Callable
+
+from pipeline.config import ConfigError
+from pipeline.data.schema import DatasetError
+
+
+class StageInputError(RuntimeError):
+    """An earlier stage's output is missing; the message names the make target to run."""
+
+
+EXPECTED_ERRORS = (ConfigError, DatasetError, StageInputError)
+
+
+def run(main: Callable[[list[str]], object], argv: list[str] | None = None) -> None:
+    overrides = sys.argv[1:] if argv is None else argv
+    if any(arg in ("-h", "--help") for arg in overrides):
+        print((main.__doc__ or "").strip())
+        print("\nOverrides use Hydra syntax: key=value, e.g. scale=smoke collect.seed=3")
+        return
+    try:
+        main(overrides)
+    except EXPECTED_ERRORS as error:
+        print(f"error: {error}", file=sys.stderr)
+        sys.exit(2)

@@ -1,0 +1,192 @@
+"""The HDF5 dataset schema: the one place that knows how datasets are laid out on disk.
+
+Two kinds share one layout. Every file has `images` uint8 (N, H, W, 3), `gate_pose` float32
+(N, 4) in metres and radians (r, theta, psi, phi; see `pipeline.sim.geometry`) and `episode`
+int32 (N,). Policy files add `commands` float32 (N, 4) (the expert's label, heading frame),
+`executed` float32 (N, 4) (what was flown, perturbation included), `state` float32 (N, 12)
+and `step` int32 (N,). Attributes: schema_version, kind, seed, config (YAML), config_hash,
+image_size.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import h5py
+import numpy as np
+
+SCHEMA_VERSION = 1
+IMAGE_CHUNK = 1  # one image per chunk: cheap shuffled reads
+COMPRESSION = "gzip"
+COMPRESSION_LEVEL = 1
+
+COLUMNS: dict[str, dict[str, tuple[np.dtype, tuple[int, ...]]]] = {
+    "perception": {
+        "images": (np.dtype(np.uint8), ()),  # trailing shape set from image_size
+        "gate_pose": (np.dtype(np.float32), (4,)),
+        "episode": (np.dtype(np.int32), ()),
+    },
+    "policy": {
+        "images": (np.dtype(np.uint8), ()),
+        "gate_pose": (np.dtype(np.float32), (4,)),
+        "commands": (np.dtype(np.float32), (4,)),
+        "executed": (np.dtype(np.float32), (4,)),
+        "state": (np.dtype(np.float32), (12,)),
+        "episode": (np.dtype(np.int32), ()),
+        "step": (np.dtype(np.int32), ()),
+    },
+}
+
+
+class DatasetError(ValueError):
+    """A file that is missing, or not a dataset of this schema."""
+
+
+def config_hash(config_yaml: str) -> str:
+    return hashlib.sha256(config_yaml.encode()).hexdigest()[:16]
+
+
+def _column_shape(kind: str, name: str, image_size: tuple[int, int]) -> tuple[int, ...]:
+    if name == "images":
+        return (*image_size, 3)
+    return COLUMNS[kind][name][1]
+
+
+class DatasetWriter:
+    """Appends batches to `<path>.tmp` and renames it to `path` only when closed cleanly.
+
+    An interrupted collection never leaves a truncated file under the final name.
+    """
+
+    def __init__(
+        self, path: Path, kind: str, image_size: tuple[int, int], attrs: Mapping[str, Any]
+    ):
+        if kind not in COLUMNS:
+            raise DatasetError(f"unknown dataset kind {kind!r}; expected one of {list(COLUMNS)}")
+        self.path, self.kind, self.image_size = Path(path), kind, tuple(image_size)
+        self.tmp_path = self.path.with_name(self.path.name + ".tmp")
+        self.attrs = dict(attrs)
+        self.count = 0
+
+    def __enter__(self) -> DatasetWriter:
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.file = h5py.File(self.tmp_path, "w", track_order=True)
+        for name, (dtype, _) in COLUMNS[self.kind].items():
+            shape = _column_shape(self.kind, name, self.image_size)
+            chunks = (IMAGE_CHUNK, *shape) if name == "images" else (4096, *shape)
+            self.file.create_dataset(
+                name,
+                shape=(0, *shape),
+                maxshape=(None, *shape),
+                dtype=dtype,
+                chunks=chunks,
+                compression=COMPRESSION,
+                compression_opts=COMPRESSION_LEVEL,
+                shuffle=name != "images",
+            )
+        self.file.attrs.update(
+            {"schema_version": SCHEMA_VERSION, "kind": self.kind, "image_size": self.image_size}
+        )
+        self.file.attrs.update(self.attrs)
+        return self
+
+    def append(self, batch: Mapping[str, np.ndarray]) -> None:
+        expected = set(COLUMNS[self.kind])
+        if set(batch) != expected:
+            raise DatasetError(f"batch columns {sorted(batch)} != schema {sorted(expected)}")
+        sizes = {len(v) for v in batch.values()}
+        if len(sizes) != 1:
+            raise DatasetError(f"batch columns differ in length: {sizes}")
+        (n,) = sizes
+        for name, values in batch.items():
+            column = self.file[name]
+            column.resize(self.count + n, axis=0)
+            column[self.count :] = values
+        self.count += n
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        self.file.close()
+        if exc_type is None:
+            os.replace(self.tmp_path, self.path)
+        else:
+            self.tmp_path.unlink(missing_ok=True)
+
+
+def open_dataset(path: Path | str, kind: str | None = None, image_size=None) -> h5py.File:
+    """Open a dataset read-only after checking it is one of ours, of the expected kind."""
+    path = Path(path)
+    if not path.exists():
+        raise DatasetError(f"no dataset at {path}")
+    try:
+        file = h5py.File(path, "r")
+    except OSError as error:
+        raise DatasetError(f"{path} is not an HDF5 file ({error})") from None
+    try:
+        attrs = file.attrs
+        if "schema_version" not in attrs or "kind" not in attrs:
+            raise DatasetError(f"{path} is an HDF5 file but not a dataset of this pipeline")
+        version, found_kind = int(attrs["schema_version"]), str(attrs["kind"])
+        if version != SCHEMA_VERSION:
+            raise DatasetError(
+                f"{path} has schema version {version}, this code reads version {SCHEMA_VERSION}; "
+                "collect it again (make collect ... ARGS=force=true)"
+            )
+        if found_kind not in COLUMNS:
+            raise DatasetError(f"{path} has unknown kind {found_kind!r}")
+        if kind is not None and found_kind != kind:
+            raise DatasetError(f"{path} is a {found_kind} dataset, expected {kind}")
+        missing = set(COLUMNS[found_kind]) - set(file.keys())
+        if missing:
+            raise DatasetError(f"{path} lacks columns {sorted(missing)}")
+        stored_size = tuple(int(v) for v in attrs["image_size"])
+        if image_size is not None and stored_size != tuple(image_size):
+            raise DatasetError(
+                f"{path} holds {stored_size[0]}x{stored_size[1]} images, expected "
+                f"{image_size[0]}x{image_size[1]}"
+            )
+    except Exception:
+        file.close()
+        raise
+    return file
+
+
+def content_hash(path: Path | str) -> str:
+    """SHA-256 of every column's values, in schema order: equal data gives equal hashes."""
+    digest = hashlib.sha256()
+    with open_dataset(path) as file:
+        for name in COLUMNS[str(file.attrs["kind"])]:
+            column = file[name]
+            digest.update(name.encode())
+            step = 4096
+            for start in range(0, len(column), step):
+                digest.update(np.ascontiguousarray(column[start : start + step]).tobytes())
+    return digest.hexdigest()
+
+
+def describe(path: Path | str) -> dict[str, Any]:
+    """Schema, counts and label ranges of a dataset, for `python -m pipeline.data inspect`."""
+    with open_dataset(path) as file:
+        kind = str(file.attrs["kind"])
+        summary: dict[str, Any] = {
+            "path": str(path),
+            "kind": kind,
+            "schema_version": int(file.attrs["schema_version"]),
+            "seed": int(file.attrs["seed"]) if "seed" in file.attrs else None,
+            "count": int(len(file["images"])),
+            "episodes": int(len(np.unique(file["episode"][:]))) if len(file["episode"]) else 0,
+            "columns": {n: [list(file[n].shape), str(file[n].dtype)] for n in COLUMNS[kind]},
+            "ranges": {},
+        }
+        for name in ("gate_pose", "commands", "executed"):
+            if name in file and len(file[name]):
+                values = file[name][:]
+                summary["ranges"][name] = {
+                    "min": values.min(axis=0).round(4).tolist(),
+                    "max": values.max(axis=0).round(4).tolist(),
+                    "mean": values.mean(axis=0).round(4).tolist(),
+                }
+    return summary

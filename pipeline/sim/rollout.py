@@ -1,0 +1,80 @@
+"""Fly one TorchRL policy on one seeded track and summarise the flight."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+from tensordict import TensorDict
+
+from pipeline.sim.env import DroneRacingEnv, ending_from_code
+from pipeline.sim.world import Ending
+
+
+@dataclass
+class Flight:
+    track_seed: int
+    episode_seed: int
+    gates_passed: int
+    ending: str
+    sim_time_s: float
+    lap_time_s: float | None  # mean time of the completed laps, None before one lap
+    command_change: float  # mean |command_t - command_t-1|, summed over components
+    positions: np.ndarray = field(repr=False)
+    commands: np.ndarray = field(repr=False)
+
+    @property
+    def crashed(self) -> bool:
+        return self.ending in (Ending.CRASH.value, Ending.LEFT_ARENA.value)
+
+    def summary(self) -> dict:
+        return {
+            "track_seed": self.track_seed,
+            "gates_passed": self.gates_passed,
+            "crashed": self.crashed,
+            "ending": self.ending,
+            "lap_time_s": None if self.lap_time_s is None else round(self.lap_time_s, 2),
+            "sim_time_s": round(self.sim_time_s, 2),
+        }
+
+
+def fly(env: DroneRacingEnv, policy, track_seed: int, episode_seed: int) -> Flight:
+    sim = env.cfg["sim"]
+    max_steps = int(sim["time_limit_s"] * sim["policy_hz"]) + 1
+    start = env.reset(
+        TensorDict(
+            {"track_seed": torch.tensor(track_seed), "episode_seed": torch.tensor(episode_seed)}, []
+        )
+    )
+    with torch.no_grad():
+        td = env.rollout(
+            max_steps, policy, tensordict=start, auto_reset=False, break_when_any_done=True
+        )
+    nxt = td["next"]
+    gates = nxt["gates_passed"].squeeze(-1).numpy()
+    times = nxt["sim_time"].squeeze(-1).numpy()
+    ending = ending_from_code(int(nxt["ending"][-1].item()))
+    laps_done = int(gates[-1]) // len(env.track.gates)
+    lap_time = None
+    if laps_done:
+        lap_end = int(np.argmax(gates >= laps_done * len(env.track.gates)))
+        lap_time = float(times[lap_end]) / laps_done
+    commands = td["action"].numpy()
+    change = (
+        float(np.abs(np.diff(commands, axis=0)).sum(axis=1).mean()) if len(commands) > 1 else 0.0
+    )
+    positions = np.concatenate(
+        [start["vehicle_state"][None, :3].numpy(), nxt["vehicle_state"][:, :3].numpy()]
+    )
+    return Flight(
+        track_seed=track_seed,
+        episode_seed=episode_seed,
+        gates_passed=int(gates[-1]),
+        ending=ending.value if ending else "unfinished",
+        sim_time_s=float(times[-1]),
+        lap_time_s=lap_time,
+        command_change=change,
+        positions=positions,
+        commands=commands,
+    )

@@ -1,0 +1,135 @@
+"""MLflow bookkeeping shared by every stage: where the store is and how a stage run is opened.
+
+Each stage runs inside `stage_run(cfg, "collect")`: experiment `tracking.experiment`, tags
+`stage`, `scale` and `git_commit`, the resolved config flattened into params. An exception
+inside the block leaves the run marked FAILED (MLflow's ActiveRun does this on exit).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import subprocess
+from collections.abc import Iterator, Mapping
+from pathlib import Path
+from typing import Any
+
+import mlflow
+from mlflow.entities import Run
+from omegaconf import DictConfig, OmegaConf
+
+from pipeline.config import PROJECT_ROOT
+
+MAX_PARAMS_PER_BATCH = 100
+
+
+def tracking_uri(cfg: DictConfig) -> str:
+    """MLFLOW_TRACKING_URI wins; a relative sqlite path is taken from the project root."""
+    uri = os.environ.get("MLFLOW_TRACKING_URI") or cfg.tracking.uri
+    prefix = "sqlite:///"
+    if uri.startswith(prefix) and not uri.startswith(prefix + "/"):
+        db_path = PROJECT_ROOT / uri[len(prefix) :]
+        db_path.parent.mkdir(parents=True, exist_ok=True)
+        uri = prefix + str(db_path)
+    return uri
+
+
+def artifact_root(uri: str) -> str | None:
+    """Artifacts of a sqlite store go beside the database (`mlruns/artifacts`)."""
+    if uri.startswith("sqlite:///"):
+        return (Path(uri[len("sqlite:///") :]).parent / "artifacts").as_uri()
+    return None
+
+
+def setup(cfg: DictConfig) -> str:
+    """Point MLflow at the project's store and make sure the experiment exists; returns its id."""
+    uri = tracking_uri(cfg)
+    mlflow.set_tracking_uri(uri)
+    name = cfg.tracking.experiment
+    experiment = mlflow.get_experiment_by_name(name)
+    if experiment is None:
+        with contextlib.suppress(mlflow.exceptions.MlflowException):  # lost a creation race
+            mlflow.create_experiment(name, artifact_location=artifact_root(uri))
+        experiment = mlflow.get_experiment_by_name(name)
+    mlflow.set_experiment(experiment_id=experiment.experiment_id)
+    return experiment.experiment_id
+
+
+def flatten(tree: Mapping[str, Any], prefix: str = "") -> dict[str, str]:
+    flat: dict[str, str] = {}
+    for key, value in tree.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, Mapping):
+            flat.update(flatten(value, name + "."))
+        else:
+            flat[name] = str(value)
+    return flat
+
+
+def git_commit() -> str:
+    """HEAD of the project's checkout, with `-dirty` when there are uncommitted changes."""
+    try:
+        head = subprocess.run(
+            ["git", "rev-parse", "HEAD"],
+            cwd=PROJECT_ROOT,
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"],
+            cwd=PROJECT_ROOT,
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+    return head + ("-dirty" if dirty else "")
+
+
+def log_config(cfg: DictConfig) -> None:
+    params = flatten(OmegaConf.to_container(cfg, resolve=True))
+    items = sorted(params.items())
+    for start in range(0, len(items), MAX_PARAMS_PER_BATCH):
+        mlflow.log_params(dict(items[start : start + MAX_PARAMS_PER_BATCH]))
+
+
+@contextlib.contextmanager
+def stage_run(
+    cfg: DictConfig,
+    stage: str,
+    run_name: str | None = None,
+    parent_run_id: str | None = None,
+    tags: Mapping[str, str] | None = None,
+) -> Iterator[mlflow.ActiveRun]:
+    setup(cfg)
+    all_tags = {"stage": stage, "scale": cfg.scale.name, "git_commit": git_commit()}
+    all_tags.update(tags or {})
+    with mlflow.start_run(
+        run_name=run_name or stage,
+        parent_run_id=parent_run_id,
+        nested=parent_run_id is not None,
+        tags=all_tags,
+    ) as run:
+        log_config(cfg)
+        yield run
+
+
+def latest_finished_run(cfg: DictConfig, stage: str, extra_filter: str = "") -> Run | None:
+    """Most recent FINISHED run of `stage` at this scale, or None."""
+    experiment_id = setup(cfg)
+    query = (
+        f"tags.stage = '{stage}' and tags.scale = '{cfg.scale.name}' "
+        "and attributes.status = 'FINISHED'"
+    )
+    if extra_filter:
+        query += f" and {extra_filter}"
+    runs = mlflow.search_runs(
+        [experiment_id],
+        filter_string=query,
+        order_by=["attributes.start_time DESC"],
+        max_results=1,
+        output_format="list",
+    )
+    return runs[0] if runs else None

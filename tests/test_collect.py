@@ -1,0 +1,179 @@
+"""`make collect` at smoke scale, through the real MLflow store in a temporary directory."""
+
+import json
+import subprocess
+import sys
+
+import h5py
+import mlflow
+import numpy as np
+import pytest
+import torch
+from torch.utils.data import DataLoader
+
+from pipeline import collect
+from pipeline.config import ConfigError, load_config
+from pipeline.data.dataset import RacingDataset
+from pipeline.data.schema import content_hash, open_dataset
+
+
+def test_files_and_counts(smoke_data):
+    cfg = load_config(["scale=smoke"])
+    for kind in ("perception", "policy"):
+        with open_dataset(smoke_data["paths"][kind], kind, (64, 64)) as file:
+            assert len(file["images"]) == cfg.collect[kind].images
+            assert file["images"].dtype == np.uint8
+            assert file.attrs["seed"] == cfg.collect.seed
+    with h5py.File(smoke_data["paths"]["policy"]) as file:
+        labels, executed = file["commands"][:], file["executed"][:]
+        assert np.abs(labels - executed).max() > 0.1  # perturbation was applied
+        assert len(np.unique(file["episode"][:])) >= 1
+
+
+def test_perception_labels_are_in_view_and_in_range(smoke_data):
+    with h5py.File(smoke_data["paths"]["perception"]) as file:
+        pose = file["gate_pose"][:]
+    assert pose[:, 0].min() > 0.0 and pose[:, 0].max() < 12.0
+    assert np.abs(pose[:, 1]).max() <= np.radians(38.25) + 1e-6
+    assert np.abs(pose[:, 2] - np.pi / 2).max() <= np.radians(38.25) + 1e-6
+
+
+def test_mlflow_run(smoke_data):
+    mlflow.set_tracking_uri(smoke_data["uri"])
+    runs = mlflow.search_runs(
+        experiment_names=["drone-racing"],
+        filter_string="tags.stage = 'collect'",
+        output_format="list",
+    )
+    assert len(runs) == 1
+    run = runs[0]
+    assert run.info.status == "FINISHED"
+    assert run.data.tags["scale"] == "smoke"
+    assert run.data.params["collect.perception.images"] == "300"
+    assert run.data.metrics["policy_images"] == 300
+    assert run.data.metrics["perception_frames_per_s"] > 0
+    assert run.data.metrics["expert_gates_passed"] > 0
+    assert run.data.params["policy_content_hash"] == content_hash(smoke_data["paths"]["policy"])
+    artifacts = {a.path for a in mlflow.MlflowClient().list_artifacts(run.info.run_id)}
+    assert {"perception_samples.png", "policy_samples.png"} <= artifacts
+
+
+def test_same_seed_same_bytes_whatever_the_workers(smoke_data, tmp_path, mlflow_store):
+    """A second collection in one process gives identical data; a changed seed does not."""
+    again = collect.main(["scale=smoke", f"paths.datasets={tmp_path / 'a'}", "collect.workers=1"])
+    for kind in ("perception", "policy"):
+        assert content_hash(again[kind]) == content_hash(smoke_data["paths"][kind])
+    other = collect.main(
+        [
+            "scale=smoke",
+            f"paths.datasets={tmp_path / 'b'}",
+            "collect.workers=1",
+            "collect.seed=1",
+            "collect.perception.images=100",
+            "collect.policy.images=100",
+        ]
+    )
+    with h5py.File(other["policy"]) as a, h5py.File(again["policy"]) as b:
+        assert not np.array_equal(a["images"][:100], b["images"][:100])
+
+
+def test_existing_dataset_is_reused(smoke_data, tmp_path, mlflow_store):
+    target = tmp_path / "data"
+    collect.main(
+        [
+            "scale=smoke",
+            f"paths.datasets={target}",
+            "collect.workers=1",
+            "collect.perception.images=50",
+            "collect.policy.images=50",
+        ]
+    )
+    mtime = (target / "policy.h5").stat().st_mtime_ns
+    collect.main(
+        [
+            "scale=smoke",
+            f"paths.datasets={target}",
+            "collect.workers=1",
+            "collect.perception.images=50",
+            "collect.policy.images=50",
+        ]
+    )
+    assert (target / "policy.h5").stat().st_mtime_ns == mtime
+    mlflow.set_tracking_uri(mlflow_store)
+    latest = mlflow.search_runs(
+        experiment_names=["drone-racing"],
+        order_by=["attributes.start_time DESC"],
+        output_format="list",
+    )[0]
+    assert latest.data.metrics["policy_reused"] == 1
+
+
+@pytest.mark.parametrize(
+    "override,match",
+    [
+        ("collect.policy.radius_noise=-1", "non-negative"),
+        ("track.num_gates=0", "at least 2 gates"),
+        ("collect.nonsense=3", "bad config override"),
+        ("collect.perception.images=0", "at least 1"),
+        ("paths.datasets=/proc/forbidden", "not writable"),
+    ],
+)
+def test_bad_input_fails_before_any_work(override, match, tmp_path, mlflow_store):
+    with pytest.raises(ConfigError, match=match):
+        collect.main(["scale=smoke", override])
+    mlflow.set_tracking_uri(mlflow_store)
+    assert mlflow.search_runs(search_all_experiments=True, output_format="list") == []
+
+
+def test_cli_error_is_one_line(mlflow_store):
+    proc = subprocess.run(
+        [sys.executable, "-m", "pipeline.collect", "scale=smoke", "track.gates=3"],
+        capture_output=True,
+        text=True,
+    )
+    assert proc.returncode == 2
+    assert proc.stderr.strip().count("\n") == 0 and proc.stderr.startswith("error: ")
+
+
+def test_inspect_command(smoke_data, tmp_path):
+    grid = tmp_path / "grid.png"
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "pipeline.data",
+            "inspect",
+            str(smoke_data["paths"]["policy"]),
+            "--grid",
+            str(grid),
+        ],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    summary = json.loads(proc.stdout)
+    assert summary["kind"] == "policy" and summary["count"] == 300
+    assert set(summary["ranges"]) == {"gate_pose", "commands", "executed"}
+    assert grid.stat().st_size > 1000
+    bad = tmp_path / "bad.h5"
+    bad.write_bytes(b"nope")
+    proc = subprocess.run(
+        [sys.executable, "-m", "pipeline.data", "inspect", str(bad)], capture_output=True, text=True
+    )
+    assert proc.returncode == 2 and "not an HDF5 file" in proc.stderr
+
+
+def test_torch_dataset_in_worker_processes(smoke_data):
+    dataset = RacingDataset(smoke_data["paths"]["policy"], "policy", ("images", "commands"))
+    assert dataset._file is None
+    loader = DataLoader(
+        dataset,
+        batch_size=16,
+        shuffle=True,
+        num_workers=2,
+        generator=torch.Generator().manual_seed(0),
+    )
+    batch = next(iter(loader))
+    assert batch["images"].shape == (16, 3, 64, 64)
+    assert batch["images"].min() >= -1.0 and batch["images"].max() <= 1.0
+    assert batch["commands"].shape == (16, 4)

@@ -1,0 +1,46 @@
+import mlflow
+import pytest
+
+from pipeline import tracking
+from pipeline.config import ConfigError, load_config
+
+
+def test_scales_compose():
+    sizes = {
+        s: load_config([f"scale={s}"]).collect.perception.images
+        for s in ("smoke", "default", "paper")
+    }
+    assert sizes["smoke"] < sizes["default"] < sizes["paper"] == 300000
+    assert load_config(["scale=smoke"]).paths.datasets == "datasets/smoke"
+
+
+@pytest.mark.parametrize(
+    "override,match",
+    [
+        ("collect.workers=two", "takes a int"),
+        ("force=maybe", "takes a bool"),
+        ("sim.command.low=3", "takes a list"),
+        ("track.nope=1", "no such key"),
+        ("scale=huge", "Could not find 'scale/huge'"),
+    ],
+)
+def test_bad_overrides(override, match):
+    with pytest.raises(ConfigError, match=match):
+        load_config([override])
+
+
+def test_int_may_stand_for_float():
+    assert load_config(["track.radius_noise=1"]).track.radius_noise == 1
+
+
+def test_stage_run_tags_params_and_failure(mlflow_store):
+    cfg = load_config(["scale=smoke"])
+    with pytest.raises(RuntimeError), tracking.stage_run(cfg, "collect"):
+        raise RuntimeError("boom")
+    mlflow.set_tracking_uri(mlflow_store)
+    (run,) = mlflow.search_runs(experiment_names=["drone-racing"], output_format="list")
+    assert run.info.status == "FAILED"
+    assert run.data.tags["stage"] == "collect" and run.data.tags["scale"] == "smoke"
+    assert run.data.tags["git_commit"]
+    assert run.data.params["track.radius"] == "8.0"
+    assert tracking.latest_finished_run(cfg, "collect") is None

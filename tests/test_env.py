@@ -1,0 +1,53 @@
+import functools
+
+import torch
+from tensordict import TensorDict
+from torchrl.envs import ParallelEnv, check_env_specs
+
+from pipeline.sim.env import DroneRacingEnv, expert_policy
+from pipeline.sim.rollout import fly
+
+
+def test_check_env_specs(plain):
+    env = DroneRacingEnv(plain, 1.0, 2.0)
+    try:
+        check_env_specs(env)
+    finally:
+        env.close()
+
+
+def test_expert_policy_on_the_env_passes_every_gate(plain):
+    env = DroneRacingEnv(plain, 1.5, 2.5, laps=1)
+    try:
+        flight = fly(env, expert_policy(), track_seed=5, episode_seed=5)
+    finally:
+        env.close()
+    assert flight.gates_passed == 8 and flight.ending == "finished"
+    assert flight.lap_time_s is not None and 8.0 < flight.lap_time_s < 30.0
+
+
+def test_reset_with_seeds_is_reproducible(plain):
+    env = DroneRacingEnv(plain)
+    try:
+        seeds = TensorDict({"track_seed": torch.tensor(3), "episode_seed": torch.tensor(4)}, [])
+        a = env.rollout(20, expert_policy(), tensordict=env.reset(seeds.clone()), auto_reset=False)
+        b = env.rollout(20, expert_policy(), tensordict=env.reset(seeds.clone()), auto_reset=False)
+    finally:
+        env.close()
+    torch.testing.assert_close(a["next", "vehicle_state"], b["next", "vehicle_state"])
+    assert torch.equal(a["next", "pixels"], b["next", "pixels"])
+
+
+def test_parallel_env_runs(plain):
+    env = ParallelEnv(2, functools.partial(DroneRacingEnv, plain, 1.0, 2.0))
+    try:
+        td = env.rollout(30, expert_policy(), break_when_any_done=False)
+    finally:
+        env.close()
+    assert td.batch_size == torch.Size([2, 30])
+    assert td["next", "pixels"].dtype == torch.uint8
+    # Both workers fly forward along the track.
+    travelled = (td["next", "vehicle_state"][:, -1, :3] - td["vehicle_state"][:, 0, :3]).norm(
+        dim=-1
+    )
+    assert bool((travelled > 2.0).all())

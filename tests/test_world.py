@@ -1,0 +1,83 @@
+"""Real pybullet + PyFlyt flights (no mocks)."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from pipeline.sim.factory import build_expert, build_track, build_world
+from pipeline.sim.world import Ending
+
+
+@pytest.fixture(scope="module")
+def world():
+    from pipeline.config import as_dict, load_config
+
+    plain = as_dict(load_config(["scale=smoke"]))
+    w = build_world(plain)
+    yield w, plain
+    w.close()
+
+
+def fly_constant(world, command, steps):
+    result = None
+    for _ in range(steps):
+        result = world.step(np.asarray(command, dtype=float))
+        if result.ending is not None:
+            break
+    return result
+
+
+def test_straight_through_the_centre_passes(world):
+    w, plain = world
+    track = build_track(plain, 0.0, 0.0, seed=0)
+    w.reset(track, laps=1, seed=0)
+    result = fly_constant(w, [3.0, 0.0, 0.0, 0.0], 45)  # 1.5 s: the first gate is 3 m ahead
+    assert w.gates_passed == 1
+    assert result.ending is None
+
+
+def test_flying_into_the_frame_is_a_crash(world):
+    w, plain = world
+    track = build_track(plain, 0.0, 0.0, seed=0)
+    gate = track.gates[0]
+    bar_offset = 0.5 * (plain["track"]["gate"]["opening"] + plain["track"]["gate"]["bar"])
+    track = dataclasses.replace(
+        track, start_position=track.start_position + bar_offset * gate.lateral
+    )
+    w.reset(track, laps=1, seed=0)
+    result = fly_constant(w, [3.0, 0.0, 0.0, 0.0], 60)
+    assert result.ending is Ending.CRASH
+    assert w.gates_passed == 0
+
+
+def test_diving_into_the_ground_is_a_crash(world):
+    w, plain = world
+    w.reset(build_track(plain, 0.0, 0.0, seed=0), laps=1, seed=0)
+    result = fly_constant(w, [0.0, 0.0, -3.0, 0.0], 150)
+    assert result.ending in (Ending.CRASH, Ending.LEFT_ARENA)
+
+
+def test_expert_flies_a_hard_noisy_track(world):
+    w, plain = world
+    expert = build_expert(plain)
+    track = build_track(plain, 1.5, 2.5, seed=11)
+    state = w.reset(track, laps=1, seed=11)
+    expert.reset(track, state.position)
+    result = None
+    for _ in range(30 * 40):
+        result = w.step(expert.command(w.state()))
+        if result.ending is not None:
+            break
+    assert result.ending is Ending.FINISHED
+    assert w.gates_passed == len(track.gates)
+
+
+def test_camera_sees_the_gate_colour(world):
+    w, plain = world
+    w.reset(build_track(plain, 0.0, 0.0, seed=0), laps=1, seed=0)
+    image = w.render()
+    assert image.shape == (64, 64, 3) and image.dtype == np.uint8
+    r, g, b = (image[..., k].astype(int) for k in range(3))
+    gate_pixels = (r > 150) & (g < 120) & (b < 60)  # orange frame
+    assert gate_pixels.sum() > 20
