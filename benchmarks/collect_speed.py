@@ -1,0 +1,111 @@
+"""Collection throughput against the raw simulator in the same run.
+
+- perception: images/s of one worker against bare getCameraImage calls at 64x64 (goal >= 0.7);
+- policy: simulated s per wall s of expert flights (camera, expert, rules) against PyFlyt
+  stepping without a camera (reported, no goal);
+- both with two worker processes against one (goal >= 1.6x).
+"""
+
+from __future__ import annotations
+
+import math
+import multiprocessing
+import statistics
+import time
+from typing import Any
+
+import numpy as np
+
+from pipeline.data import collect as units
+from pipeline.sim.factory import build_track
+
+
+def _median_rate(fn, repeats: int) -> float:
+    rates = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        work = fn()
+        rates.append(work / (time.perf_counter() - start))
+    return statistics.median(rates)
+
+
+def raw_camera_rate(plain: dict, frames: int) -> float:
+    """Bare getCameraImage on the same scene and random poses (view matrices precomputed)."""
+    world = units._WORKER["world"]
+    track = build_track(plain, 0.0, 0.0, seed=0)
+    world.reset(track, laps=1, seed=0)
+    world.park_vehicle()
+    rng = np.random.default_rng(0)
+    views = [
+        world.camera.view_matrix(
+            np.array([rng.uniform(-8, 8), rng.uniform(-8, 8), 2.0]),
+            np.array([0.0, 0.0, rng.uniform(-math.pi, math.pi)]),
+        )
+        for _ in range(frames)
+    ]
+    cam, client = world.camera, world.aviary
+    import pybullet as p
+
+    def run() -> int:
+        for view in views:
+            client.getCameraImage(
+                cam.cfg.width, cam.cfg.height, view, cam.projection,
+                renderer=p.ER_TINY_RENDERER, flags=p.ER_NO_SEGMENTATION_MASK,
+            )
+        return frames
+
+    run()  # warm-up
+    return _median_rate(run, 3)
+
+
+def raw_physics_rate(steps: int) -> float:
+    """Simulated seconds per wall second of PyFlyt stepping alone (no camera, no rules)."""
+    world = units._WORKER["world"]
+    av = world.aviary
+    hz = world.sim.control_hz
+
+    def run() -> float:
+        av.set_setpoint(0, np.array([3.0, 0.0, 0.2, 0.0]))
+        for _ in range(steps):
+            av.step()
+        return steps / hz
+
+    return _median_rate(run, 3)
+
+
+def pool_rate(plain: dict, fn, indices: list[int], workers: int, weight) -> float:
+    """Work per second of fn over indices with a pool of `workers` (startup excluded)."""
+    ctx = multiprocessing.get_context("spawn")
+    with ctx.Pool(workers, units.init_worker, (plain,)) as pool:
+        pool.map(fn, indices[:workers])  # warm up: imports and numba compilation
+        start = time.perf_counter()
+        work = sum(weight(r) for r in pool.imap(fn, indices))
+        return work / (time.perf_counter() - start)
+
+
+def run(plain: dict, repeats: int = 3) -> dict[str, Any]:
+    spec = plain["collect"]
+    plain = {**plain, "collect": {**spec, "perception": {**spec["perception"], "shard_size": 200, "images": 10**9}}}
+    units.init_worker(plain)
+    units.policy_episode(10**6)  # numba compilation outside the timings
+    raw_fps = raw_camera_rate(plain, 400)
+    perception_fps = _median_rate(lambda: len(units.perception_shard(0)["images"]), repeats)
+    hz = plain["sim"]["policy_hz"]
+    policy_sim = _median_rate(lambda: len(units.policy_episode(0)["arrays"]["images"]) / hz, repeats)
+    physics_sim = raw_physics_rate(1200)
+    shards = list(range(8))
+    episodes = list(range(6))
+    per_one = pool_rate(plain, units.perception_shard, shards, 1, lambda r: len(r["images"]))
+    per_two = pool_rate(plain, units.perception_shard, shards, 2, lambda r: len(r["images"]))
+    pol_one = pool_rate(plain, units.policy_episode, episodes, 1, lambda r: len(r["arrays"]["images"]) / hz)
+    pol_two = pool_rate(plain, units.policy_episode, episodes, 2, lambda r: len(r["arrays"]["images"]) / hz)
+    return {
+        "raw_camera_fps": raw_fps,
+        "perception_fps_one_worker": perception_fps,
+        "perception_vs_raw_camera": perception_fps / raw_fps,
+        "policy_sim_s_per_wall_s": policy_sim,
+        "pyflyt_sim_s_per_wall_s": physics_sim,
+        "policy_vs_pyflyt": policy_sim / physics_sim,
+        "perception_two_vs_one_workers": per_two / per_one,
+        "policy_two_vs_one_workers": pol_two / pol_one,
+    }
