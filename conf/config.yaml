@@ -7,6 +7,7 @@ defaults:
   - expert: pursuit
   - collect: base
   - fly: base
+  - vae: cmvae
   - tracking: mlflow
   - scale: default
   - _self_

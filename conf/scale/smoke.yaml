@@ -13,3 +13,6 @@ fly:
   tracks: 1
 track:
   laps: 1
+vae:
+  epochs: 1
+  batch_size: 32

@@ -1,0 +1,14 @@
+# Cross-modal VAE (`make train-vae`). Reference: Bonatti et al. 2019, unconstrained version.
+latent_dim: 10
+decoder: light           # light | reference (the reference decoder is ~3x slower to train on a CPU)
+gate_head: unconstrained # unconstrained | constrained
+beta: 0.05               # KL weight; the KL is averaged over latent dims, the image MSE over pixels
+gate_weight: 1.0
+lr: 0.001
+batch_size: 64
+epochs: 12
+val_fraction: 0.1
+seed: ${seed}
+precision: auto          # auto: bf16-mixed on CPUs with AVX512-BF16 and on GPUs with bf16, else 32
+channels_last: true
+num_workers: 0           # the perception set is held in memory; batches are sliced, not loaded

@@ -1,0 +1,59 @@
+"""Lightning data for the CM-VAE: the perception set in memory, a seeded 90/10 split.
+
+At 64x64 the default set is ~740 MB as uint8 (the paper's 300k images ~3.7 GB), so holding
+it in memory is cheap and makes a batch a slice instead of 64 HDF5 reads; images stay uint8
+until the training step converts them on the training device.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import lightning as L
+import numpy as np
+import torch
+from torch.utils.data import DataLoader, TensorDataset
+
+from pipeline.data.schema import open_dataset
+
+
+def load_columns(path: Path, kind: str, columns: tuple[str, ...], image_size) -> dict[str, torch.Tensor]:
+    with open_dataset(path, kind, image_size) as file:
+        return {name: torch.from_numpy(file[name][:]) for name in columns}
+
+
+def split_indices(count: int, val_fraction: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    if not 0.0 < val_fraction < 1.0:
+        raise ValueError(f"val_fraction must be in (0, 1), got {val_fraction}")
+    order = np.random.default_rng(seed).permutation(count)
+    n_val = max(1, int(round(val_fraction * count)))
+    return np.sort(order[n_val:]), np.sort(order[:n_val])
+
+
+class InMemoryDataModule(L.LightningDataModule):
+    def __init__(self, path: Path, kind: str, columns: tuple[str, ...], image_size, batch_size: int,
+                 val_fraction: float, seed: int, num_workers: int = 0):
+        super().__init__()
+        self.path, self.kind, self.columns, self.image_size = Path(path), kind, columns, image_size
+        self.batch_size, self.val_fraction, self.seed = batch_size, val_fraction, seed
+        self.num_workers = num_workers
+        self.data: dict[str, torch.Tensor] | None = None
+
+    def setup(self, stage: str | None = None) -> None:
+        if self.data is None:
+            self.data = load_columns(self.path, self.kind, self.columns, self.image_size)
+            count = len(next(iter(self.data.values())))
+            self.train_idx, self.val_idx = split_indices(count, self.val_fraction, self.seed)
+
+    def _subset(self, indices: np.ndarray) -> TensorDataset:
+        index = torch.from_numpy(indices)
+        return TensorDataset(*(self.data[name][index] for name in self.columns))
+
+    def train_dataloader(self) -> DataLoader:
+        return DataLoader(self._subset(self.train_idx), batch_size=self.batch_size, shuffle=True,
+                          num_workers=self.num_workers, drop_last=True,
+                          generator=torch.Generator().manual_seed(self.seed))
+
+    def val_dataloader(self) -> DataLoader:
+        return DataLoader(self._subset(self.val_idx), batch_size=256, shuffle=False,
+                          num_workers=self.num_workers)
