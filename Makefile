@@ -7,7 +7,8 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed-stamp
 
 .DEFAULT_GOAL := help
-.PHONY: help setup all collect fly test bench lint clean-data
+UI_PORT ?= 5000
+.PHONY: help setup all collect train-vae train-ensemble eval sweep fly ui test bench lint clean-data
 
 help: ## list the targets
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  make %-16s %s\n", $$1, $$2}'
@@ -22,10 +23,26 @@ $(STAMP): pyproject.toml
 
 setup: $(STAMP) ## create .venv and install the package with its test extras
 
-all: collect ## run every stage in order at SCALE
+all: collect train-vae train-ensemble eval ## run every stage in order at SCALE
 
 collect: setup ## perception + policy datasets -> datasets/$(SCALE)/
 	$(PY) -m pipeline.collect scale=$(SCALE) $(ARGS)
+
+train-vae: setup ## CM-VAE on the perception set -> MLflow run (stage=train-vae)
+	$(PY) -m pipeline.train_vae scale=$(SCALE) $(ARGS)
+
+train-ensemble: setup ## BC baseline + policy ensemble on the frozen encoder -> MLflow runs
+	$(PY) -m pipeline.train_ensemble scale=$(SCALE) $(ARGS)
+
+eval: setup ## closed-loop flights of every model at every noise level -> Table 1
+	$(PY) -m pipeline.eval scale=$(SCALE) $(ARGS)
+
+sweep: setup ## e.g. make sweep SWEEP="--param samples=1,3,5"
+	$(PY) -m pipeline.sweep $(SWEEP) scale=$(SCALE) $(ARGS)
+
+ui: setup ## MLflow UI of the project's store on http://127.0.0.1:$(UI_PORT)
+	$(VENV)/bin/mlflow server --backend-store-uri sqlite:///$(CURDIR)/mlruns/mlflow.db \
+		--host 127.0.0.1 --port $(UI_PORT)
 
 fly: setup ## fly the expert on seeded tracks (ARGS="track.radius_noise=1.5 track.height_noise=2.5")
 	$(PY) -m pipeline.fly scale=$(SCALE) $(ARGS)

@@ -49,8 +49,12 @@ def raw_camera_rate(plain: dict, frames: int) -> float:
     def run() -> int:
         for view in views:
             client.getCameraImage(
-                cam.cfg.width, cam.cfg.height, view, cam.projection,
-                renderer=p.ER_TINY_RENDERER, flags=p.ER_NO_SEGMENTATION_MASK,
+                cam.cfg.width,
+                cam.cfg.height,
+                view,
+                cam.projection,
+                renderer=p.ER_TINY_RENDERER,
+                flags=p.ER_NO_SEGMENTATION_MASK,
             )
         return frames
 
@@ -85,20 +89,32 @@ def pool_rate(plain: dict, fn, indices: list[int], workers: int, weight) -> floa
 
 def run(plain: dict, repeats: int = 3) -> dict[str, Any]:
     spec = plain["collect"]
-    plain = {**plain, "collect": {**spec, "perception": {**spec["perception"], "shard_size": 200, "images": 10**9}}}
+    plain = {
+        **plain,
+        "collect": {
+            **spec,
+            "perception": {**spec["perception"], "shard_size": 200, "images": 10**9},
+        },
+    }
     units.init_worker(plain)
     units.policy_episode(10**6)  # numba compilation outside the timings
     raw_fps = raw_camera_rate(plain, 400)
     perception_fps = _median_rate(lambda: len(units.perception_shard(0)["images"]), repeats)
     hz = plain["sim"]["policy_hz"]
-    policy_sim = _median_rate(lambda: len(units.policy_episode(0)["arrays"]["images"]) / hz, repeats)
+    policy_sim = _median_rate(
+        lambda: len(units.policy_episode(0)["arrays"]["images"]) / hz, repeats
+    )
     physics_sim = raw_physics_rate(1200)
     shards = list(range(8))
     episodes = list(range(6))
     per_one = pool_rate(plain, units.perception_shard, shards, 1, lambda r: len(r["images"]))
     per_two = pool_rate(plain, units.perception_shard, shards, 2, lambda r: len(r["images"]))
-    pol_one = pool_rate(plain, units.policy_episode, episodes, 1, lambda r: len(r["arrays"]["images"]) / hz)
-    pol_two = pool_rate(plain, units.policy_episode, episodes, 2, lambda r: len(r["arrays"]["images"]) / hz)
+    pol_one = pool_rate(
+        plain, units.policy_episode, episodes, 1, lambda r: len(r["arrays"]["images"]) / hz
+    )
+    pol_two = pool_rate(
+        plain, units.policy_episode, episodes, 2, lambda r: len(r["arrays"]["images"]) / hz
+    )
     return {
         "raw_camera_fps": raw_fps,
         "perception_fps_one_worker": perception_fps,

@@ -30,7 +30,8 @@ def main(overrides: list[str]) -> dict[str, float]:
     print(f"{'metric':36s} {'value':>10s} {'goal':>8s}")
     for name, value in results.items():
         goal = GOALS.get(name)
-        mark = "" if goal is None else (">= %.1f %s" % (goal, "ok" if value >= goal else "MISSED"))
+        verdict = "" if goal is None else ("ok" if value >= goal else "MISSED")
+        mark = "" if goal is None else f">= {goal:.1f} {verdict}"
         print(f"{name:36s} {value:10.2f} {mark:>8s}")
     print(json.dumps(results))
     return results

@@ -8,12 +8,15 @@ defaults:
   - collect: base
   - fly: base
   - vae: cmvae
+  - policy: ensemble
+  - eval: paper
   - tracking: mlflow
   - scale: default
   - _self_
 
 seed: 0
 force: false            # recompute a stage even when a finished output with the same config exists
+vae_run_id: null        # train-ensemble / eval: use this train-vae run instead of the latest
 paths:
   datasets: datasets/${scale.name}
 

@@ -41,6 +41,17 @@ def artifact_root(uri: str) -> str | None:
     return None
 
 
+def checkpoint_dir(cfg: DictConfig, name: str) -> Path:
+    """Lightning checkpoints of a training, kept beside the MLflow store they belong to."""
+    uri = tracking_uri(cfg)
+    root = (
+        Path(uri[len("sqlite:///") :]).parent
+        if uri.startswith("sqlite:///")
+        else PROJECT_ROOT / "mlruns"
+    )
+    return root / "checkpoints" / cfg.scale.name / name
+
+
 def setup(cfg: DictConfig) -> str:
     """Point MLflow at the project's store and make sure the experiment exists; returns its id."""
     uri = tracking_uri(cfg)

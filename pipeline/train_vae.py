@@ -21,9 +21,9 @@ from lightning.pytorch.loggers import MLFlowLogger
 from omegaconf import DictConfig, OmegaConf
 
 from pipeline import cli, tracking
-from pipeline.config import ConfigError, PROJECT_ROOT, load_config, project_path
+from pipeline.config import ConfigError, load_config, project_path
 from pipeline.data.datamodule import InMemoryDataModule
-from pipeline.data.schema import DatasetError, config_hash, content_hash, open_dataset
+from pipeline.data.schema import config_hash, content_hash, open_dataset
 from pipeline.models import plots
 from pipeline.models.cmvae import CMVAE
 from pipeline.models.store import find_run, load_weights, save_weights
@@ -55,16 +55,25 @@ def validate(cfg: DictConfig) -> Path:
         raise ConfigError(f"vae.val_fraction must be in (0, 1), got {vae.val_fraction}")
     path = project_path(cfg.paths.datasets) / "perception.h5"
     if not path.exists():
-        raise cli.StageInputError(f"no perception dataset at {path}; run `make collect SCALE={cfg.scale.name}`")
+        raise cli.StageInputError(
+            f"no perception dataset at {path}; run `make collect SCALE={cfg.scale.name}`"
+        )
     camera = cfg.sim.camera
     open_dataset(path, "perception", (camera.height, camera.width)).close()
     return path
 
 
 def run_key(cfg: DictConfig, data_hash: str) -> str:
-    return config_hash(json.dumps({"vae": OmegaConf.to_container(cfg.vae), "data": data_hash,
-                                   "normalisation": OmegaConf.to_container(cfg.normalisation.gate_pose)},
-                                  sort_keys=True))
+    return config_hash(
+        json.dumps(
+            {
+                "vae": OmegaConf.to_container(cfg.vae),
+                "data": data_hash,
+                "normalisation": OmegaConf.to_container(cfg.normalisation.gate_pose),
+            },
+            sort_keys=True,
+        )
+    )
 
 
 def main(overrides: list[str]) -> str:
@@ -76,34 +85,77 @@ def main(overrides: list[str]) -> str:
     if not cfg.force:
         done = tracking.latest_finished_run(cfg, "train-vae", f"params.run_key = '{key}'")
         if done is not None:
-            print(f"train-vae: reusing finished run {done.info.run_id} (same config and data; force=true to retrain)")
+            print(
+                f"train-vae: reusing finished run {done.info.run_id} "
+                "(same config and data; force=true to retrain)"
+            )
             return done.info.run_id
-    ckpt_dir = PROJECT_ROOT / "mlruns" / "checkpoints" / cfg.scale.name / f"train-vae-{key}"
+    ckpt_dir = tracking.checkpoint_dir(cfg, f"train-vae-{key}")
     last = ckpt_dir / "last.ckpt"
     resume = str(last) if last.exists() and not cfg.force else None
-    collect_run = tracking.latest_finished_run(cfg, "collect", f"params.perception_content_hash = '{data_hash}'")
+    collect_run = tracking.latest_finished_run(
+        cfg, "collect", f"params.perception_content_hash = '{data_hash}'"
+    )
     vae = OmegaConf.to_container(cfg.vae)
     L.seed_everything(vae["seed"], workers=True)
-    data = InMemoryDataModule(path, "perception", ("images", "gate_pose"),
-                              (cfg.sim.camera.height, cfg.sim.camera.width), vae["batch_size"],
-                              vae["val_fraction"], vae["seed"], vae["num_workers"])
+    data = InMemoryDataModule(
+        path,
+        "perception",
+        ("images", "gate_pose"),
+        (cfg.sim.camera.height, cfg.sim.camera.width),
+        vae["batch_size"],
+        vae["val_fraction"],
+        vae["seed"],
+        vae["num_workers"],
+    )
     module = CMVAEModule(vae, OmegaConf.to_container(cfg.normalisation.gate_pose))
     precision = auto_precision(vae["precision"])
     with tracking.stage_run(cfg, "train-vae") as run:
-        mlflow.log_params({"run_key": key, "dataset_hash": data_hash, "dataset_path": str(path),
-                           "collect_run_id": collect_run.info.run_id if collect_run else "none",
-                           "precision_used": precision, "resumed_from": resume or "none"})
-        logger = MLFlowLogger(experiment_name=cfg.tracking.experiment, tracking_uri=tracking.tracking_uri(cfg),
-                              run_id=run.info.run_id)
-        best = ModelCheckpoint(dirpath=ckpt_dir, filename="best", monitor="val_loss", mode="min", save_last=True)
-        trainer = L.Trainer(max_epochs=vae["epochs"], accelerator="auto", devices=1, precision=precision,
-                            logger=logger, callbacks=[best], deterministic=False, log_every_n_steps=50,
-                            enable_model_summary=False, default_root_dir=str(ckpt_dir))
+        mlflow.log_params(
+            {
+                "run_key": key,
+                "lineage.dataset_hash": data_hash,
+                "lineage.dataset_path": str(path),
+                "lineage.collect_run_id": collect_run.info.run_id if collect_run else "none",
+                "precision_used": precision,
+                "resumed_from": resume or "none",
+            }
+        )
+        logger = MLFlowLogger(
+            experiment_name=cfg.tracking.experiment,
+            tracking_uri=tracking.tracking_uri(cfg),
+            run_id=run.info.run_id,
+        )
+        best = ModelCheckpoint(
+            dirpath=ckpt_dir, filename="best", monitor="val_loss", mode="min", save_last=True
+        )
+        trainer = L.Trainer(
+            max_epochs=vae["epochs"],
+            accelerator="auto",
+            devices=1,
+            precision=precision,
+            logger=logger,
+            callbacks=[best],
+            deterministic=False,
+            log_every_n_steps=50,
+            enable_model_summary=False,
+            default_root_dir=str(ckpt_dir),
+        )
         trainer.fit(module, datamodule=data, ckpt_path=resume)
-        best_module = CMVAEModule.load_from_checkpoint(best.best_model_path, weights_only=True) \
-            if best.best_model_path else module
-        save_weights({"kind": "cmvae", "vae": vae, "gate_ranges": OmegaConf.to_container(cfg.normalisation.gate_pose),
-                      "state_dict": best_module.model.state_dict()}, WEIGHTS_NAME)
+        best_module = (
+            CMVAEModule.load_from_checkpoint(best.best_model_path, weights_only=True)
+            if best.best_model_path
+            else module
+        )
+        save_weights(
+            {
+                "kind": "cmvae",
+                "vae": vae,
+                "gate_ranges": OmegaConf.to_container(cfg.normalisation.gate_pose),
+                "state_dict": best_module.model.state_dict(),
+            },
+            WEIGHTS_NAME,
+        )
         log_figures(best_module.model.eval(), data, module.gate_norm)
         final = {k: float(v) for k, v in trainer.callback_metrics.items()}
         print("train-vae:", json.dumps({k: round(v, 4) for k, v in sorted(final.items())}))
@@ -112,7 +164,10 @@ def main(overrides: list[str]) -> str:
 
 @torch.no_grad()
 def log_figures(model: CMVAE, data: InMemoryDataModule, gate_norm) -> None:
-    images, gate = data.data["images"][data.val_idx[:512]], data.data["gate_pose"][data.val_idx[:512]]
+    images, gate = (
+        data.data["images"][data.val_idx[:512]],
+        data.data["gate_pose"][data.val_idx[:512]],
+    )
     from pipeline.data.dataset import images_to_tensor
 
     x = images_to_tensor(images)
@@ -123,8 +178,10 @@ def log_figures(model: CMVAE, data: InMemoryDataModule, gate_norm) -> None:
     degrees = np.array([1.0, 180 / np.pi, 180 / np.pi, 180 / np.pi])
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        plots.image_rows([("input", images[:12].numpy()), ("reconstruction", plots.to_uint8(recon[:12]))],
-                         tmp / "reconstructions.png")
+        plots.image_rows(
+            [("input", images[:12].numpy()), ("reconstruction", plots.to_uint8(recon[:12]))],
+            tmp / "reconstructions.png",
+        )
         steps = torch.linspace(-3, 3, 9)
         rows = []
         for k in range(model.latent_dim):
@@ -132,8 +189,13 @@ def log_figures(model: CMVAE, data: InMemoryDataModule, gate_norm) -> None:
             z[:, k] = steps
             rows.append((f"z[{k}] from -3 to 3", plots.to_uint8(model.decoder(z))))
         plots.image_rows(rows, tmp / "latent_traversal.png")
-        plots.predicted_vs_true(pred_gate * degrees, true_gate * degrees, GATE_POSE_FIELDS,
-                                ("m", "deg", "deg", "deg"), tmp / "gate_pose_scatter.png")
+        plots.predicted_vs_true(
+            pred_gate * degrees,
+            true_gate * degrees,
+            GATE_POSE_FIELDS,
+            ("m", "deg", "deg", "deg"),
+            tmp / "gate_pose_scatter.png",
+        )
         for name in ("reconstructions.png", "latent_traversal.png", "gate_pose_scatter.png"):
             mlflow.log_artifact(str(tmp / name), "figures")
 

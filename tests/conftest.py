@@ -1,10 +1,12 @@
-"""Shared fixtures: the real composed config, a throwaway MLflow store, smoke datasets."""
+"""Shared fixtures: the real composed config, a throwaway MLflow store, smoke-scale stages."""
 
 from __future__ import annotations
 
+import contextlib
 import os
 from pathlib import Path
 
+import mlflow
 import pytest
 
 from pipeline.config import as_dict, load_config
@@ -25,26 +27,44 @@ def mlflow_store(tmp_path, monkeypatch) -> str:
     uri = f"sqlite:///{tmp_path / 'mlruns' / 'mlflow.db'}"
     (tmp_path / "mlruns").mkdir()
     monkeypatch.setenv("MLFLOW_TRACKING_URI", uri)
+    mlflow.set_tracking_uri(uri)
     return uri
 
 
-@pytest.fixture(scope="session")
-def smoke_data(tmp_path_factory) -> dict:
-    """One real smoke-scale collection (two worker processes), shared by the data tests."""
-    from pipeline import collect
-
-    root = tmp_path_factory.mktemp("smoke")
-    (root / "mlruns").mkdir()
-    uri = f"sqlite:///{root / 'mlruns' / 'mlflow.db'}"
+@contextlib.contextmanager
+def tracking_uri(uri: str):
+    """MLFLOW_TRACKING_URI set for a block (session fixtures cannot use monkeypatch)."""
     saved = os.environ.get("MLFLOW_TRACKING_URI")
     os.environ["MLFLOW_TRACKING_URI"] = uri
     try:
-        paths = collect.main(
-            ["scale=smoke", f"paths.datasets={root / 'data'}", "collect.workers=2"]
-        )
+        yield
     finally:
         if saved is None:
             os.environ.pop("MLFLOW_TRACKING_URI")
         else:
             os.environ["MLFLOW_TRACKING_URI"] = saved
-    return {"paths": paths, "uri": uri, "root": Path(root)}
+
+
+@pytest.fixture(scope="session")
+def smoke_data(tmp_path_factory) -> dict:
+    """One real smoke-scale collection (two worker processes) into its own MLflow store."""
+    from pipeline import collect
+
+    root = tmp_path_factory.mktemp("smoke")
+    (root / "mlruns").mkdir()
+    uri = f"sqlite:///{root / 'mlruns' / 'mlflow.db'}"
+    overrides = ["scale=smoke", f"paths.datasets={root / 'data'}"]
+    with tracking_uri(uri):
+        paths = collect.main([*overrides, "collect.workers=2"])
+    return {"paths": paths, "uri": uri, "root": Path(root), "overrides": overrides}
+
+
+@pytest.fixture(scope="session")
+def smoke_models(smoke_data) -> dict:
+    """The CM-VAE and both policies trained at smoke scale on the smoke data, same store."""
+    from pipeline import train_ensemble, train_vae
+
+    with tracking_uri(smoke_data["uri"]):
+        vae_run = train_vae.main(smoke_data["overrides"])
+        policy_runs = train_ensemble.main(smoke_data["overrides"])
+    return {**smoke_data, "vae_run": vae_run, "policy_runs": policy_runs}

@@ -16,3 +16,10 @@ track:
 vae:
   epochs: 1
   batch_size: 32
+policy:
+  epochs: 2
+  bc_epochs: 2
+  batch_size: 32
+eval:
+  tracks: 1
+  trials: 1

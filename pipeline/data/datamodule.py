@@ -17,7 +17,9 @@ from torch.utils.data import DataLoader, TensorDataset
 from pipeline.data.schema import open_dataset
 
 
-def load_columns(path: Path, kind: str, columns: tuple[str, ...], image_size) -> dict[str, torch.Tensor]:
+def load_columns(
+    path: Path, kind: str, columns: tuple[str, ...], image_size
+) -> dict[str, torch.Tensor]:
     with open_dataset(path, kind, image_size) as file:
         return {name: torch.from_numpy(file[name][:]) for name in columns}
 
@@ -31,8 +33,17 @@ def split_indices(count: int, val_fraction: float, seed: int) -> tuple[np.ndarra
 
 
 class InMemoryDataModule(L.LightningDataModule):
-    def __init__(self, path: Path, kind: str, columns: tuple[str, ...], image_size, batch_size: int,
-                 val_fraction: float, seed: int, num_workers: int = 0):
+    def __init__(
+        self,
+        path: Path,
+        kind: str,
+        columns: tuple[str, ...],
+        image_size,
+        batch_size: int,
+        val_fraction: float,
+        seed: int,
+        num_workers: int = 0,
+    ):
         super().__init__()
         self.path, self.kind, self.columns, self.image_size = Path(path), kind, columns, image_size
         self.batch_size, self.val_fraction, self.seed = batch_size, val_fraction, seed
@@ -50,10 +61,16 @@ class InMemoryDataModule(L.LightningDataModule):
         return TensorDataset(*(self.data[name][index] for name in self.columns))
 
     def train_dataloader(self) -> DataLoader:
-        return DataLoader(self._subset(self.train_idx), batch_size=self.batch_size, shuffle=True,
-                          num_workers=self.num_workers, drop_last=True,
-                          generator=torch.Generator().manual_seed(self.seed))
+        return DataLoader(
+            self._subset(self.train_idx),
+            batch_size=self.batch_size,
+            shuffle=True,
+            num_workers=self.num_workers,
+            drop_last=True,
+            generator=torch.Generator().manual_seed(self.seed),
+        )
 
     def val_dataloader(self) -> DataLoader:
-        return DataLoader(self._subset(self.val_idx), batch_size=256, shuffle=False,
-                          num_workers=self.num_workers)
+        return DataLoader(
+            self._subset(self.val_idx), batch_size=256, shuffle=False, num_workers=self.num_workers
+        )

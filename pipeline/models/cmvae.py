@@ -54,7 +54,11 @@ class DronetEncoder(nn.Module):
             nn.ReLU(),
         )
         self.head = nn.Sequential(
-            nn.Linear(512, 64), nn.ReLU(), nn.Linear(64, 32), nn.ReLU(), nn.Linear(32, 2 * latent_dim)
+            nn.Linear(512, 64),
+            nn.ReLU(),
+            nn.Linear(64, 32),
+            nn.ReLU(),
+            nn.Linear(32, 2 * latent_dim),
         )
 
     def forward(self, images: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -105,7 +109,9 @@ class ConstrainedGateHead(nn.Module):
     def __init__(self):
         super().__init__()
         self.heads = nn.ModuleList(
-            nn.Sequential(nn.Linear(1, 64), nn.ReLU(), nn.Linear(64, 32), nn.ReLU(), nn.Linear(32, 1))
+            nn.Sequential(
+                nn.Linear(1, 64), nn.ReLU(), nn.Linear(64, 32), nn.ReLU(), nn.Linear(32, 1)
+            )
             for _ in range(4)
         )
 
@@ -131,7 +137,9 @@ class CMVAE(nn.Module):
         self.latent_dim = latent_dim
         self.encoder = DronetEncoder(latent_dim)
         self.decoder = DECODERS[decoder](latent_dim)
-        self.gate = nn.Linear(latent_dim, 4) if gate_head == "unconstrained" else ConstrainedGateHead()
+        self.gate = (
+            nn.Linear(latent_dim, 4) if gate_head == "unconstrained" else ConstrainedGateHead()
+        )
 
     def encode(self, images: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Images (B, 3, 64, 64) in [-1, 1] -> (mu, logvar), each (B, latent_dim)."""

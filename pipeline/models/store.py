@@ -30,25 +30,31 @@ def save_weights(payload: dict[str, Any], name: str) -> None:
 
 
 def load_weights(run_id: str, name: str) -> dict[str, Any]:
-    local = mlflow.artifacts.download_artifacts(run_id=run_id, artifact_path=f"{WEIGHTS_DIR}/{name}")
+    local = mlflow.artifacts.download_artifacts(
+        run_id=run_id, artifact_path=f"{WEIGHTS_DIR}/{name}"
+    )
     return torch.load(local, map_location="cpu", weights_only=True)
 
 
-def find_run(cfg: DictConfig, stage: str, run_id: str | None, make_target: str,
-             extra_filter: str = "") -> Run:
-    """The run to load from: `run_id` if given, else the latest finished `stage` run at this scale."""
+def find_run(
+    cfg: DictConfig, stage: str, run_id: str | None, make_target: str, extra_filter: str = ""
+) -> Run:
+    """`run_id` if given, else the latest finished `stage` run at this scale."""
     tracking.setup(cfg)
     if run_id:
         try:
             run = mlflow.get_run(run_id)
         except mlflow.exceptions.MlflowException:
-            raise StageInputError(f"no MLflow run {run_id!r}; run `{make_target}` or pass a valid id") from None
+            raise StageInputError(
+                f"no MLflow run {run_id!r}; run `{make_target}` or pass a valid id"
+            ) from None
         if run.data.tags.get("stage") != stage or run.info.status != "FINISHED":
             raise StageInputError(f"run {run_id} is not a finished {stage} run")
         return run
     run = tracking.latest_finished_run(cfg, stage, extra_filter)
     if run is None:
         raise StageInputError(
-            f"no finished {stage} run at scale {cfg.scale.name!r}; run `{make_target} SCALE={cfg.scale.name}`"
+            f"no finished {stage} run at scale {cfg.scale.name!r}; "
+            f"run `{make_target} SCALE={cfg.scale.name}`"
         )
     return run

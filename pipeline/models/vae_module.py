@@ -54,7 +54,9 @@ class CMVAEModule(L.LightningModule):
         losses = vae_loss(out, x, gate, self.beta, self.gate_weight)
         mu, logvar = out[2], out[3]
         gate_from_mean = self.model.gate(mu).float()
-        error = (self.gate_norm.denormalise(gate_from_mean) - self.gate_norm.denormalise(gate)).abs()
+        error = (
+            self.gate_norm.denormalise(gate_from_mean) - self.gate_norm.denormalise(gate)
+        ).abs()
         metrics = {
             "val_loss": losses["loss"],
             "val_recon_mse": losses["recon_mse"],

@@ -39,7 +39,10 @@ class Flight:
         }
 
 
-def fly(env: DroneRacingEnv, policy, track_seed: int, episode_seed: int) -> Flight:
+def fly(
+    env: DroneRacingEnv, policy, track_seed: int, episode_seed: int, return_rollout: bool = False
+):
+    """Fly `policy` until the episode ends; the Flight (and the rollout tensordict if asked)."""
     sim = env.cfg["sim"]
     max_steps = int(sim["time_limit_s"] * sim["policy_hz"]) + 1
     start = env.reset(
@@ -67,7 +70,7 @@ def fly(env: DroneRacingEnv, policy, track_seed: int, episode_seed: int) -> Flig
     positions = np.concatenate(
         [start["vehicle_state"][None, :3].numpy(), nxt["vehicle_state"][:, :3].numpy()]
     )
-    return Flight(
+    flight = Flight(
         track_seed=track_seed,
         episode_seed=episode_seed,
         gates_passed=int(gates[-1]),
@@ -78,3 +81,4 @@ def fly(env: DroneRacingEnv, policy, track_seed: int, episode_seed: int) -> Flig
         positions=positions,
         commands=commands,
     )
+    return (flight, td) if return_rollout else flight

@@ -1,0 +1,16 @@
+# `make eval`: closed-loop flights of every model at every noise level (the paper's Table 1).
+models: [expert, BC, BCE-UI1, BCE-UI3, BCE-UI5]   # BCE = the ensemble with eval.samples / eval.members
+levels: ${track.levels}
+tracks: 6                # noisy tracks per level (the authors' protocol: 6 tracks x 2 trials)
+trials: 2
+seed: 2000               # track k of level l has seed derive(seed, l, k): every model sees the same
+workers: 2
+samples: 5               # N latent samples of the generic `BCE` model (sweeps)
+members: ${policy.members}   # M members used by the ensemble models (any prefix of the trained ones)
+bc_run_id: null          # explicit train-ensemble runs; null = latest finished of the scale
+ensemble_run_id: null
+paper_table:             # Arnez et al. 2021, Table 1: average gates traversed of 32
+  BC: [32, 12, 7]
+  BCE-UI1: [32, 16, 10]
+  BCE-UI3: [32, 20, 13]
+  BCE-UI5: [32, 20, 17]

@@ -1,0 +1,190 @@
+"""`make eval`: every model on every noise level, the paper's Table 1 beside ours, in MLflow.
+
+Usage: python -m pipeline.eval [scale=smoke] [eval.models=[BC,BCE-UI5]] [eval.tracks=6]
+       [eval.samples=5 eval.members=5 for the generic BCE model] [vae_run_id=...]
+Models: expert (the ceiling), BC, BCE-UI1, BCE-UI3, BCE-UI5 (N = 1, 3, 5 latent samples,
+M = eval.members), and BCE (N = eval.samples, M = eval.members).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import mlflow
+from omegaconf import DictConfig, OmegaConf
+
+from pipeline import cli, evaluation, tracking
+from pipeline.config import ConfigError, as_dict, load_config
+from pipeline.models.predictive import ModelSpec, paper_models
+from pipeline.models.store import find_run, load_weights
+from pipeline.sim.plots import plot_flights
+from pipeline.sim.track import validate_noise
+from pipeline.train_ensemble import load_policy_payloads
+from pipeline.train_vae import WEIGHTS_NAME
+
+
+def model_specs(cfg: DictConfig) -> dict[str, ModelSpec]:
+    """Learned models named in eval.models, with N and M resolved; checks the names."""
+    known = paper_models(cfg.eval.members)
+    known["BCE"] = ModelSpec("BCE", "ensemble", cfg.eval.samples, cfg.eval.members)
+    accepted = [evaluation.EXPERT, *known]
+    unknown = [m for m in cfg.eval.models if m not in accepted]
+    if unknown or not cfg.eval.models:
+        raise ConfigError(f"unknown eval.models {unknown or '[]'}; accepted: {accepted}")
+    return {m: known[m] for m in cfg.eval.models if m != evaluation.EXPERT}
+
+
+def validate(cfg: DictConfig) -> None:
+    if cfg.eval.samples < 1:
+        raise ConfigError(f"eval.samples must be at least 1, got {cfg.eval.samples}")
+    if not 1 <= cfg.eval.members <= cfg.policy.members:
+        raise ConfigError(
+            f"eval.members must be in 1..{cfg.policy.members} (trained members), "
+            f"got {cfg.eval.members}"
+        )
+    for key in ("tracks", "trials", "workers"):
+        if cfg.eval[key] < 1:
+            raise ConfigError(f"eval.{key} must be at least 1, got {cfg.eval[key]}")
+    levels = OmegaConf.to_container(cfg.eval.levels)
+    if not levels:
+        raise ConfigError("eval.levels is empty; give [[radius_noise, height_noise], ...]")
+    for level in levels:
+        if not (
+            isinstance(level, list)
+            and len(level) == 2
+            and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in level)
+        ):
+            raise ConfigError(f"a noise level must be two non-negative numbers, got {level!r}")
+        try:
+            validate_noise(*level)
+        except ValueError as error:
+            raise ConfigError(str(error)) from None
+
+
+@dataclass(frozen=True)
+class EvalResult:
+    run_id: str
+    summary: dict  # (model, level index) -> metrics
+    levels: list  # level index -> (radius_noise, height_noise)
+
+
+def main(overrides: list[str], parent_run_id: str | None = None) -> EvalResult:
+    """Fly the models, log the table; returns the eval run id and per (model, level) summary."""
+    cfg = load_config(overrides)
+    validate(cfg)
+    specs = model_specs(cfg)
+    plain = as_dict(cfg)
+    encoder_payload, heads, lineage = None, {}, {}
+    if specs:
+        vae_run = find_run(cfg, "train-vae", cfg.vae_run_id, "make train-vae")
+        encoder_payload = load_weights(vae_run.info.run_id, WEIGHTS_NAME)
+        payloads = load_policy_payloads(
+            cfg, {"bc": cfg.eval.bc_run_id, "ensemble": cfg.eval.ensemble_run_id}
+        )
+        heads = {kind: payload for kind, (_, payload) in payloads.items()}
+        lineage = {
+            "lineage.vae_run_id": vae_run.info.run_id,
+            **{f"lineage.{kind}_run_id": run_id for kind, (run_id, _) in payloads.items()},
+        }
+    models = list(cfg.eval.models)
+    levels = [tuple(level) for level in OmegaConf.to_container(cfg.eval.levels)]
+    jobs = evaluation.make_jobs(models, levels, cfg.eval.tracks, cfg.eval.trials, cfg.eval.seed)
+    with tracking.stage_run(cfg, "eval", parent_run_id=parent_run_id) as parent:
+        if lineage:
+            mlflow.log_params(lineage)
+        start = time.perf_counter()
+        results = []
+        for i, result in enumerate(
+            evaluation.run_jobs(plain, jobs, cfg.eval.workers, encoder_payload, heads, specs)
+        ):
+            results.append(result)
+            job, flight = result["job"], result["flight"]
+            print(
+                json.dumps(
+                    {
+                        "i": i + 1,
+                        "of": len(jobs),
+                        "model": job.model,
+                        "level": list(levels[job.level]),
+                        "track": job.track,
+                        "trial": job.trial,
+                        **flight.summary(),
+                    }
+                ),
+                flush=True,
+            )
+        mlflow.log_metric("eval_seconds", time.perf_counter() - start)
+        summary = evaluation.summarise(results)
+        log_children(cfg, parent.info.run_id, summary, models, levels, specs)
+        rows = evaluation.table_rows(
+            summary, models, levels, OmegaConf.to_container(cfg.eval.paper_table)
+        )
+        with tempfile.TemporaryDirectory() as tmp:
+            tmp = Path(tmp)
+            md, csv, markdown = evaluation.write_table(rows, tmp)
+            evaluation.bar_chart(summary, models, levels, tmp / "gates_by_level.png")
+            plot_trajectories(cfg, results, models, levels, tmp / "trajectories.png")
+            for path in (md, csv, tmp / "gates_by_level.png", tmp / "trajectories.png"):
+                mlflow.log_artifact(str(path))
+        gates_max = cfg.track.laps * cfg.track.num_gates
+        print(
+            f"\nGates traversed of {gates_max} (mean ± 95% CI), "
+            "ours beside the paper's Table 1 (of 32):\n"
+        )
+        print(markdown)
+        return EvalResult(parent.info.run_id, summary, levels)
+
+
+def log_children(cfg, parent_id: str, summary, models, levels, specs: dict[str, ModelSpec]) -> None:
+    for model in models:
+        spec = specs.get(model)
+        for level, (rn, hn) in enumerate(levels):
+            metrics = {
+                k: v
+                for k, v in summary[(model, level)].items()
+                if not (isinstance(v, float) and math.isnan(v))
+            }
+            with mlflow.start_run(
+                run_name=f"{model} ({rn:g},{hn:g})",
+                nested=True,
+                parent_run_id=parent_id,
+                tags={"stage": "eval", "scale": cfg.scale.name, "role": "child"},
+            ):
+                mlflow.log_params(
+                    {
+                        "model": model,
+                        "samples": spec.samples if spec else 0,
+                        "members": spec.members if spec else 0,
+                        "radius_noise": rn,
+                        "height_noise": hn,
+                    }
+                )
+                mlflow.log_metrics(metrics)
+
+
+def plot_trajectories(cfg, results, models, levels, path: Path) -> Path:
+    """Each model's flight on the first track (first trial) of every level, top-down."""
+    from pipeline.sim.factory import build_track
+
+    panels = []
+    for level, (rn, hn) in enumerate(levels):
+        first = [
+            r
+            for r in results
+            if r["job"].level == level and r["job"].track == 0 and r["job"].trial == 0
+        ]
+        track = build_track(as_dict(cfg), rn, hn, first[0]["job"].track_seed)
+        flights = [
+            (f"{r['job'].model}: {r['flight'].gates_passed}", r["flight"].positions) for r in first
+        ]
+        panels.append((f"RN={rn:g}, HN={hn:g}", track, flights))
+    return plot_flights(panels, cfg.track.gate.opening, path)
+
+
+if __name__ == "__main__":
+    cli.run(main)

@@ -1,0 +1,211 @@
+"""Closed-loop evaluation: flights of named models on seeded noisy tracks, in worker processes.
+
+A job is (model, level, track, trial). Tracks and episode seeds depend on (level, track, trial)
+only, so every model flies the same tracks with the same motor noise. Workers hold one TorchRL
+environment and the trained networks; torch runs single-threaded in each so two workers fill
+two cores without oversubscription.
+"""
+
+from __future__ import annotations
+
+import math
+import multiprocessing
+from collections import defaultdict
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from scipy import stats
+
+from pipeline.data.normalisation import RangeNormaliser
+from pipeline.models.cmvae import CMVAE
+from pipeline.models.predictive import STD_KEYS, ModelSpec, PredictivePolicy, as_tensordict_policy
+from pipeline.seeding import derive_seed
+from pipeline.sim.env import DroneRacingEnv, expert_policy
+from pipeline.sim.rollout import fly
+
+EXPERT = "expert"
+
+
+@dataclass(frozen=True)
+class Job:
+    model: str
+    level: int
+    radius_noise: float
+    height_noise: float
+    track: int
+    trial: int
+    track_seed: int
+    episode_seed: int
+
+
+def make_jobs(
+    models: Sequence[str], levels: Sequence[Sequence[float]], tracks: int, trials: int, seed: int
+) -> list[Job]:
+    jobs = []
+    for level, (rn, hn) in enumerate(levels):
+        for k in range(tracks):
+            for t in range(trials):
+                for model in models:
+                    jobs.append(
+                        Job(
+                            model,
+                            level,
+                            float(rn),
+                            float(hn),
+                            k,
+                            t,
+                            derive_seed(seed, "track", level, k),
+                            derive_seed(seed, "episode", level, k, t),
+                        )
+                    )
+    return jobs
+
+
+_WORKER: dict[str, Any] = {}
+
+
+def init_worker(
+    plain: dict, encoder_payload: dict | None, heads: dict[str, dict], specs: dict[str, ModelSpec]
+) -> None:
+    torch.set_num_threads(1)
+    from pipeline.train_ensemble import build_head
+
+    _WORKER["env"] = DroneRacingEnv(plain)
+    _WORKER["specs"] = specs
+    policies: dict[str, Any] = {EXPERT: expert_policy()}
+    if encoder_payload is not None:
+        vae = encoder_payload["vae"]
+        encoder = CMVAE(vae["latent_dim"], vae["decoder"], vae["gate_head"])
+        encoder.load_state_dict(encoder_payload["state_dict"])
+        norm = RangeNormaliser.from_cfg(plain["normalisation"]["commands"])
+        nets = {kind: build_head(payload) for kind, payload in heads.items()}
+        for name, spec in specs.items():
+            policy = PredictivePolicy(encoder, nets[spec.head], spec.samples, spec.members, norm)
+            policies[name] = (policy, as_tensordict_policy(policy))
+    _WORKER["policies"] = policies
+
+
+def run_job(job: Job) -> dict[str, Any]:
+    env: DroneRacingEnv = _WORKER["env"]
+    env.radius_noise, env.height_noise = job.radius_noise, job.height_noise
+    entry = _WORKER["policies"][job.model]
+    if job.model == EXPERT:
+        policy = entry
+    else:
+        entry[0].reseed(job.episode_seed)
+        policy = entry[1]
+    flight, td = fly(env, policy, job.track_seed, job.episode_seed, return_rollout=True)
+    stds = {
+        key: float(td[key].mean()) if key in td.keys(include_nested=False) else 0.0
+        for key in STD_KEYS
+    }
+    return {"job": job, "flight": flight, "stds": stds}
+
+
+def run_jobs(
+    plain: dict, jobs: list[Job], workers: int, encoder_payload, heads, specs
+) -> Iterator[dict]:
+    """Results in job order; inline when workers == 1."""
+    if workers <= 1:
+        init_worker(plain, encoder_payload, heads, specs)
+        yield from map(run_job, jobs)
+        return
+    ctx = multiprocessing.get_context("spawn")
+    with ctx.Pool(workers, init_worker, (plain, encoder_payload, heads, specs)) as pool:
+        yield from pool.imap(run_job, jobs)
+
+
+def mean_ci95(values: Sequence[float]) -> tuple[float, float]:
+    """Mean and the half-width of its 95% Student-t confidence interval (0 for one value)."""
+    x = np.asarray(values, dtype=float)
+    if len(x) < 2:
+        return float(x.mean()), 0.0
+    half = stats.t.ppf(0.975, len(x) - 1) * x.std(ddof=1) / math.sqrt(len(x))
+    return float(x.mean()), float(half)
+
+
+def summarise(results: list[dict]) -> dict[tuple[str, int], dict[str, Any]]:
+    """Per (model, level): the metrics logged to each MLflow child run."""
+    groups: dict[tuple[str, int], list[dict]] = defaultdict(list)
+    for r in results:
+        groups[(r["job"].model, r["job"].level)].append(r)
+    out = {}
+    for key, rows in groups.items():
+        flights = [r["flight"] for r in rows]
+        gates_mean, gates_ci = mean_ci95([f.gates_passed for f in flights])
+        laps = [f.lap_time_s for f in flights if f.lap_time_s is not None]
+        out[key] = {
+            "gates_mean": gates_mean,
+            "gates_ci95": gates_ci,
+            "crash_rate": float(np.mean([f.crashed for f in flights])),
+            "lap_time_s": float(np.mean(laps)) if laps else float("nan"),
+            "command_change": float(np.mean([f.command_change for f in flights])),
+            **{k: float(np.mean([r["stds"][k] for r in rows])) for k in STD_KEYS},
+            "flights": len(flights),
+        }
+    return out
+
+
+def table_rows(
+    summary,
+    models: Sequence[str],
+    levels: Sequence[Sequence[float]],
+    paper: dict[str, Sequence[float]],
+) -> list[dict[str, Any]]:
+    rows = []
+    for model in models:
+        row: dict[str, Any] = {"model": model}
+        for level, (rn, hn) in enumerate(levels):
+            s = summary[(model, level)]
+            row[f"ours ({rn:g},{hn:g})"] = f"{s['gates_mean']:.1f} ± {s['gates_ci95']:.1f}"
+            reference = paper.get(model)
+            row[f"paper ({rn:g},{hn:g})"] = (
+                f"{reference[level]:g}" if reference is not None and level < len(reference) else "-"
+            )
+        rows.append(row)
+    return rows
+
+
+def write_table(rows: list[dict[str, Any]], directory: Path) -> tuple[Path, Path, str]:
+    columns = list(rows[0])
+    markdown = "| " + " | ".join(columns) + " |\n|" + "---|" * len(columns) + "\n"
+    markdown += "".join("| " + " | ".join(str(r[c]) for c in columns) + " |\n" for r in rows)
+    csv = (
+        ",".join(columns)
+        + "\n"
+        + "".join(",".join(str(r[c]) for c in columns) + "\n" for r in rows)
+    )
+    md_path, csv_path = directory / "table1.md", directory / "table1.csv"
+    md_path.write_text(markdown)
+    csv_path.write_text(csv)
+    return md_path, csv_path, markdown
+
+
+def bar_chart(
+    summary, models: Sequence[str], levels: Sequence[Sequence[float]], path: Path
+) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 3.6))
+    width = 0.8 / len(models)
+    for i, model in enumerate(models):
+        means = [summary[(model, lv)]["gates_mean"] for lv in range(len(levels))]
+        errors = [summary[(model, lv)]["gates_ci95"] for lv in range(len(levels))]
+        ax.bar(
+            np.arange(len(levels)) + i * width, means, width, yerr=errors, capsize=3, label=model
+        )
+    ax.set_xticks(np.arange(len(levels)) + 0.4 - width / 2)
+    ax.set_xticklabels([f"RN={rn:g}, HN={hn:g}" for rn, hn in levels])
+    ax.set_ylabel("gates traversed (of 32), mean ± 95% CI")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

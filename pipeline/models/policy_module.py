@@ -1,0 +1,88 @@
+"""Lightning training of the BC baseline and the vectorised ensemble on cached latents.
+
+The encoder is frozen, so q(z|x) of every policy image is computed once (mu, log-variance)
+and a fresh z ~ q(z|x) is drawn for every batch, as the paper's training sampled z: the same
+distribution as encoding the images per batch, without the encoder's cost (see make bench).
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import lightning as L
+import torch
+from torch.nn import functional as F
+
+from pipeline.models.mixture import mixture_nll
+from pipeline.models.policies import PolicyEnsemble, bc_mlp, gaussian_nll
+
+POLICY_KINDS = ("bc", "ensemble")
+
+
+def sample_latent(mu: torch.Tensor, logvar: torch.Tensor) -> torch.Tensor:
+    return mu + torch.randn_like(mu) * (0.5 * logvar).exp()
+
+
+class PolicyModule(L.LightningModule):
+    """Batches are (mu, logvar, normalised command). kind: 'bc' (MSE) or 'ensemble' (NLL)."""
+
+    def __init__(self, kind: str, policy: dict[str, Any], latent_dim: int, outputs: int = 4):
+        super().__init__()
+        if kind not in POLICY_KINDS:
+            raise ValueError(f"unknown policy kind {kind!r}; accepted: {POLICY_KINDS}")
+        self.save_hyperparameters()
+        self.kind, self.lr, self.bootstrap = kind, policy["lr"], policy["bootstrap"]
+        if kind == "bc":
+            self.net = bc_mlp(latent_dim, policy["hidden"], outputs)
+        else:
+            self.net = PolicyEnsemble(
+                policy["members"], latent_dim, policy["hidden"], outputs, policy["var_floor"]
+            )
+        self._epoch_start, self._epoch_samples = 0.0, 0
+
+    def training_step(self, batch, batch_idx: int) -> torch.Tensor:
+        mu, logvar, target = batch
+        z = sample_latent(mu, logvar)
+        self._epoch_samples += len(z)
+        if self.kind == "bc":
+            loss = F.mse_loss(self.net(z), target)
+        else:
+            mean, var = self.net(z)
+            per_sample = gaussian_nll(mean, var, target).mean(dim=-1)  # (M, B)
+            if self.bootstrap:
+                weights = torch.poisson(torch.ones_like(per_sample))
+                per_sample = per_sample * weights
+            loss = per_sample.mean(dim=1).sum()  # summed over members: each learns at its own rate
+        self.log("train_loss", loss, prog_bar=True, on_step=False, on_epoch=True)
+        return loss
+
+    def on_train_epoch_start(self) -> None:
+        self._epoch_start, self._epoch_samples = time.perf_counter(), 0
+
+    def on_train_epoch_end(self) -> None:
+        seconds = time.perf_counter() - self._epoch_start
+        self.log("train_samples_per_s", self._epoch_samples / max(seconds, 1e-9))
+
+    def validation_step(self, batch, batch_idx: int) -> None:
+        mu, logvar, target = batch
+        z = sample_latent(mu, logvar)
+        if self.kind == "bc":
+            self.log(
+                "bc_val_mse", F.mse_loss(self.net(z), target), on_epoch=True, batch_size=len(z)
+            )
+            return
+        mean, var = self.net(z)  # (M, B, K)
+        metrics = {
+            "val_mse": F.mse_loss(mean.mean(dim=0), target),
+            "val_nll": mixture_nll(mean.unsqueeze(0), var.unsqueeze(0), target).mean(),
+        }
+        member_nll = gaussian_nll(mean, var, target).mean(dim=(1, 2)) + 0.5 * torch.log(
+            torch.tensor(2 * torch.pi)
+        )
+        for i, value in enumerate(member_nll):
+            metrics[f"val_nll_m{i}"] = value
+        self.log_dict(metrics, on_epoch=True, batch_size=len(z))
+
+    def configure_optimizers(self):
+        return torch.optim.Adam(self.parameters(), lr=self.lr)

@@ -1,0 +1,276 @@
+"""`make train-ensemble`: the BC baseline and the policy ensemble on the frozen CM-VAE encoder.
+
+Usage: python -m pipeline.train_ensemble [scale=smoke] [policy.members=5] [vae_run_id=...]
+       [force=true]
+Each policy gets its own MLflow run (stage=train-ensemble, tag policy=bc|ensemble); a finished
+run with the same config, encoder and data is reused unless force=true.
+"""
+
+from __future__ import annotations
+
+import json
+import tempfile
+from pathlib import Path
+
+import lightning as L
+import mlflow
+import numpy as np
+import torch
+from lightning.pytorch.callbacks import ModelCheckpoint
+from lightning.pytorch.loggers import MLFlowLogger
+from omegaconf import DictConfig, OmegaConf
+from torch.utils.data import DataLoader, TensorDataset
+
+from pipeline import cli, tracking
+from pipeline.config import ConfigError, load_config, project_path
+from pipeline.data.dataset import images_to_tensor
+from pipeline.data.normalisation import RangeNormaliser
+from pipeline.data.schema import config_hash, content_hash, open_dataset
+from pipeline.models import plots
+from pipeline.models.cmvae import CMVAE
+from pipeline.models.policies import PolicyEnsemble, bc_mlp
+from pipeline.models.policy_module import POLICY_KINDS, PolicyModule, sample_latent
+from pipeline.models.store import find_run, load_weights, save_weights
+from pipeline.sim.geometry import COMMAND_FIELDS
+from pipeline.train_vae import load_cmvae
+
+WEIGHTS = {"bc": "bc.pt", "ensemble": "ensemble.pt"}
+
+
+def validate(cfg: DictConfig) -> Path:
+    policy = cfg.policy
+    if policy.members < 1:
+        raise ConfigError(f"policy.members must be at least 1, got {policy.members}")
+    for key in ("epochs", "bc_epochs", "batch_size", "encode_batch"):
+        if policy[key] < 1:
+            raise ConfigError(f"policy.{key} must be at least 1, got {policy[key]}")
+    if not 0.0 < policy.val_fraction < 1.0:
+        raise ConfigError(f"policy.val_fraction must be in (0, 1), got {policy.val_fraction}")
+    path = project_path(cfg.paths.datasets) / "policy.h5"
+    if not path.exists():
+        raise cli.StageInputError(
+            f"no policy dataset at {path}; run `make collect SCALE={cfg.scale.name}`"
+        )
+    open_dataset(path, "policy", (cfg.sim.camera.height, cfg.sim.camera.width)).close()
+    return path
+
+
+@torch.no_grad()
+def encode_dataset(
+    encoder: CMVAE, images: torch.Tensor, batch: int
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """q(z|x) of every image with the frozen encoder (eval mode: batch-norm statistics fixed)."""
+    encoder.eval()
+    mus, logvars = [], []
+    for start in range(0, len(images), batch):
+        mu, logvar = encoder.encode(images_to_tensor(images[start : start + batch]))
+        mus.append(mu)
+        logvars.append(logvar)
+    return torch.cat(mus), torch.cat(logvars)
+
+
+def episode_split(
+    episodes: np.ndarray, val_fraction: float, seed: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Hold out whole episodes: neighbouring frames of one flight never straddle the split."""
+    unique = np.unique(episodes)
+    rng = np.random.default_rng(seed)
+    n_val = max(1, int(round(val_fraction * len(unique)))) if len(unique) > 1 else 0
+    val_eps = (
+        rng.choice(unique, size=n_val, replace=False) if n_val else np.array([], dtype=unique.dtype)
+    )
+    is_val = np.isin(episodes, val_eps)
+    if not is_val.any():  # a single episode: fall back to its last frames
+        is_val[-max(1, int(val_fraction * len(episodes))) :] = True
+    return np.flatnonzero(~is_val), np.flatnonzero(is_val)
+
+
+def main(overrides: list[str]) -> dict[str, str]:
+    """Train the BC baseline and the ensemble; returns {kind: MLflow run id}."""
+    cfg = load_config(overrides)
+    path = validate(cfg)
+    encoder, vae_run_id = load_cmvae(cfg, cfg.vae_run_id)
+    if encoder.latent_dim != cfg.vae.latent_dim:
+        raise ConfigError(
+            f"the CM-VAE of run {vae_run_id} has a {encoder.latent_dim}-d latent, the config says "
+            f"vae.latent_dim={cfg.vae.latent_dim}; retrain it (make train-vae) or fix the config"
+        )
+    encoder.requires_grad_(False)
+    data_hash = content_hash(path)
+    policy = OmegaConf.to_container(cfg.policy)
+    with open_dataset(path, "policy") as file:
+        images = torch.from_numpy(file["images"][:])
+        commands = torch.from_numpy(file["commands"][:])
+        episodes = file["episode"][:]
+    norm = RangeNormaliser.from_cfg(cfg.normalisation.commands)
+    mu, logvar = encode_dataset(encoder, images, policy["encode_batch"])
+    target = norm.normalise(commands)
+    train_idx, val_idx = episode_split(episodes, policy["val_fraction"], policy["seed"])
+    run_ids = {}
+    for kind in POLICY_KINDS:
+        key = config_hash(
+            json.dumps(
+                {
+                    "kind": kind,
+                    "policy": policy,
+                    "vae": vae_run_id,
+                    "data": data_hash,
+                    "normalisation": OmegaConf.to_container(cfg.normalisation.commands),
+                },
+                sort_keys=True,
+            )
+        )
+        done = (
+            None
+            if cfg.force
+            else tracking.latest_finished_run(cfg, "train-ensemble", f"params.run_key = '{key}'")
+        )
+        if done is not None:
+            print(
+                f"train-ensemble: reusing finished {kind} run {done.info.run_id} "
+                "(force=true to retrain)"
+            )
+            run_ids[kind] = done.info.run_id
+            continue
+        run_ids[kind] = train_policy(
+            cfg,
+            kind,
+            key,
+            policy,
+            (mu, logvar, target),
+            (train_idx, val_idx),
+            {"lineage.vae_run_id": vae_run_id, "lineage.dataset_hash": data_hash},
+            norm,
+        )
+    return run_ids
+
+
+def train_policy(cfg, kind, key, policy, tensors, split, lineage, norm: RangeNormaliser) -> str:
+    mu, logvar, target = tensors
+    train_idx, val_idx = (torch.from_numpy(i) for i in split)
+    L.seed_everything(policy["seed"] + (0 if kind == "bc" else 1), workers=True)
+    train = DataLoader(
+        TensorDataset(mu[train_idx], logvar[train_idx], target[train_idx]),
+        batch_size=policy["batch_size"],
+        shuffle=True,
+        drop_last=len(train_idx) > policy["batch_size"],
+        generator=torch.Generator().manual_seed(policy["seed"]),
+    )
+    val = DataLoader(TensorDataset(mu[val_idx], logvar[val_idx], target[val_idx]), batch_size=1024)
+    module = PolicyModule(kind, policy, mu.shape[1])
+    ckpt_dir = tracking.checkpoint_dir(cfg, f"train-{kind}-{key}")
+    last = ckpt_dir / "last.ckpt"
+    resume = str(last) if last.exists() and not cfg.force else None
+    monitor = "bc_val_mse" if kind == "bc" else "val_nll"
+    epochs = policy["bc_epochs"] if kind == "bc" else policy["epochs"]
+    with tracking.stage_run(
+        cfg, "train-ensemble", run_name=f"train-{kind}", tags={"policy": kind}
+    ) as run:
+        mlflow.log_params(
+            {
+                "run_key": key,
+                **lineage,
+                "resumed_from": resume or "none",
+                "train_frames": len(train_idx),
+                "val_frames": len(val_idx),
+            }
+        )
+        logger = MLFlowLogger(
+            experiment_name=cfg.tracking.experiment,
+            tracking_uri=tracking.tracking_uri(cfg),
+            run_id=run.info.run_id,
+        )
+        best = ModelCheckpoint(
+            dirpath=ckpt_dir, filename="best", monitor=monitor, mode="min", save_last=True
+        )
+        trainer = L.Trainer(
+            max_epochs=epochs,
+            accelerator="auto",
+            devices=1,
+            logger=logger,
+            callbacks=[best],
+            log_every_n_steps=50,
+            enable_model_summary=False,
+            default_root_dir=str(ckpt_dir),
+        )
+        trainer.fit(module, train, val, ckpt_path=resume)
+        if best.best_model_path:
+            module = PolicyModule.load_from_checkpoint(best.best_model_path, weights_only=True)
+        save_weights(
+            {
+                "kind": kind,
+                "policy": policy,
+                "latent_dim": mu.shape[1],
+                "commands_range": {"low": norm.low.tolist(), "high": norm.high.tolist()},
+                "state_dict": module.net.state_dict(),
+            },
+            WEIGHTS[kind],
+        )
+        log_prediction_plot(
+            module.eval(), kind, mu[val_idx], logvar[val_idx], target[val_idx], norm
+        )
+        final = {k: round(float(v), 4) for k, v in trainer.callback_metrics.items()}
+        print(f"train-ensemble [{kind}]:", json.dumps(dict(sorted(final.items()))))
+        return run.info.run_id
+
+
+@torch.no_grad()
+def log_prediction_plot(
+    module: PolicyModule, kind, mu, logvar, target, norm: RangeNormaliser
+) -> None:
+    """Predicted against expert commands on held-out frames, with the predicted std (ensemble)."""
+    take = torch.arange(min(len(mu), 600))
+    z = sample_latent(mu[take], logvar[take])
+    expert = norm.denormalise(target[take]).numpy()
+    if kind == "bc":
+        pred, std = norm.denormalise(module.net(z)).numpy(), None
+    else:
+        mean, var = module.net(z)
+        mix_mean = mean.mean(0)
+        mix_var = (var + mean.pow(2)).mean(0) - mix_mean.pow(2)
+        pred = norm.denormalise(mix_mean).numpy()
+        std = (mix_var.clamp_min(0).sqrt() * norm.scale()).numpy()
+    with tempfile.TemporaryDirectory() as tmp:
+        out = plots.predicted_vs_true(
+            pred,
+            expert,
+            COMMAND_FIELDS,
+            ("m/s", "m/s", "m/s", "rad/s"),
+            Path(tmp) / f"{kind}_predicted_vs_expert.png",
+            std,
+        )
+        mlflow.log_artifact(str(out), "figures")
+
+
+if __name__ == "__main__":
+    cli.run(main)
+
+
+def build_head(payload: dict) -> torch.nn.Module:
+    """The policy network of a saved payload (weights_only artifact), in eval mode."""
+    policy = payload["policy"]
+    if payload["kind"] == "bc":
+        net = bc_mlp(payload["latent_dim"], policy["hidden"], 4)
+    else:
+        net = PolicyEnsemble(
+            policy["members"], payload["latent_dim"], policy["hidden"], 4, policy["var_floor"]
+        )
+    net.load_state_dict(payload["state_dict"])
+    return net.eval()
+
+
+def load_policy_payloads(
+    cfg: DictConfig, run_ids: dict[str, str | None]
+) -> dict[str, tuple[str, dict]]:
+    """{kind: (run id, weights payload)} from explicit run ids or the latest finished runs."""
+    out = {}
+    for kind in POLICY_KINDS:
+        run = find_run(
+            cfg,
+            "train-ensemble",
+            run_ids.get(kind),
+            "make train-ensemble",
+            extra_filter=f"tags.policy = '{kind}'",
+        )
+        out[kind] = (run.info.run_id, load_weights(run.info.run_id, WEIGHTS[kind]))
+    return out

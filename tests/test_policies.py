@@ -1,0 +1,117 @@
+"""Policies: the vectorised ensemble against separate members, the NLL, smoke training."""
+
+import copy
+
+import mlflow
+import pytest
+import torch
+from torch import nn
+
+from pipeline import train_ensemble
+from pipeline.cli import StageInputError
+from pipeline.config import ConfigError
+from pipeline.models.cmvae import CMVAE
+from pipeline.models.policies import PolicyEnsemble, gaussian_nll
+from pipeline.train_ensemble import encode_dataset
+from tests.conftest import tracking_uri
+
+
+def separate_members(ensemble: PolicyEnsemble) -> list[nn.Module]:
+    """M ordinary nn.Sequential members carrying the ensemble's weights."""
+    members = []
+    for m in range(ensemble.members):
+        layers = []
+        for layer in [*ensemble.hidden, ensemble.head]:
+            linear = nn.Linear(layer.weight.shape[1], layer.weight.shape[2])
+            with torch.no_grad():
+                linear.weight.copy_(layer.weight[m].T)
+                linear.bias.copy_(layer.bias[m, 0])
+            layers += [linear, nn.ReLU()]
+        members.append(nn.Sequential(*layers[:-1]))
+    return members
+
+
+def test_vectorised_ensemble_equals_separate_members():
+    torch.manual_seed(0)
+    ensemble = PolicyEnsemble(5, 10, [256, 16], 4, var_floor=1e-4)
+    members = separate_members(ensemble)
+    z, target = torch.randn(32, 10), torch.randn(32, 4)
+    mean, var = ensemble(z)
+    loss = gaussian_nll(mean, var, target).mean(dim=(1, 2)).sum()
+    loss.backward()
+    separate_loss = 0.0
+    for m, member in enumerate(members):
+        out = member(z)
+        m_mean, m_var = out[:, :4], nn.functional.softplus(out[:, 4:]) + 1e-4
+        torch.testing.assert_close(mean[m], m_mean)
+        torch.testing.assert_close(var[m], m_var)
+        separate_loss = separate_loss + gaussian_nll(m_mean, m_var, target).mean()
+    separate_loss.backward()
+    for m, member in enumerate(members):
+        for layer, linear in zip([*ensemble.hidden, ensemble.head], member[::2]):
+            torch.testing.assert_close(layer.weight.grad[m], linear.weight.grad.T)
+            torch.testing.assert_close(layer.bias.grad[m, 0], linear.bias.grad)
+
+
+def test_nll_matches_torch():
+    torch.manual_seed(1)
+    mean, var, target = torch.randn(64, 4), torch.rand(64, 4) + 0.1, torch.randn(64, 4)
+    expected = nn.GaussianNLLLoss(full=False)(mean, target, var)
+    torch.testing.assert_close(gaussian_nll(mean, var, target).mean(), expected)
+
+
+def test_member_subsets_are_prefixes():
+    torch.manual_seed(2)
+    ensemble = PolicyEnsemble(5, 10, [32, 16], 4, var_floor=1e-4)
+    z = torch.randn(8, 10)
+    full_mean, full_var = ensemble(z)
+    for m in (1, 3):
+        mean, var = ensemble(z, members=m)
+        torch.testing.assert_close(mean, full_mean[:m])
+        torch.testing.assert_close(var, full_var[:m])
+    with pytest.raises(ValueError, match="members must be in 1..5"):
+        ensemble(z, members=6)
+
+
+def test_encoding_leaves_the_frozen_encoder_unchanged():
+    encoder = CMVAE(10, "light", "unconstrained").requires_grad_(False)
+    encoder.train()  # even if handed over in training mode, batch-norm statistics must not move
+    before = copy.deepcopy(encoder.state_dict())
+    images = torch.randint(0, 255, (40, 64, 64, 3), dtype=torch.uint8)
+    mu, logvar = encode_dataset(encoder, images, batch=16)
+    assert mu.shape == logvar.shape == (40, 10) and not mu.requires_grad
+    for name, value in encoder.state_dict().items():
+        assert torch.equal(value, before[name]), name
+
+
+def test_training_runs(smoke_models):
+    mlflow.set_tracking_uri(smoke_models["uri"])
+    runs = {kind: mlflow.get_run(run_id) for kind, run_id in smoke_models["policy_runs"].items()}
+    assert (
+        runs["bc"].data.tags["policy"] == "bc"
+        and runs["ensemble"].data.tags["policy"] == "ensemble"
+    )
+    for run in runs.values():
+        assert run.info.status == "FINISHED" and run.data.tags["stage"] == "train-ensemble"
+        assert run.data.params["lineage.vae_run_id"] == smoke_models["vae_run"]
+        assert "train_samples_per_s" in run.data.metrics
+    metrics = runs["ensemble"].data.metrics
+    assert {"val_mse", "val_nll", *(f"val_nll_m{i}" for i in range(5))} <= set(metrics)
+    assert "bc_val_mse" in runs["bc"].data.metrics
+    client = mlflow.MlflowClient()
+    for kind, run in runs.items():
+        assert f"model/{kind}.pt" in {
+            a.path for a in client.list_artifacts(run.info.run_id, "model")
+        }
+        assert f"figures/{kind}_predicted_vs_expert.png" in {
+            a.path for a in client.list_artifacts(run.info.run_id, "figures")
+        }
+
+
+def test_bad_input(smoke_models, tmp_path, mlflow_store):
+    with pytest.raises(ConfigError, match="policy.members must be at least 1"):
+        train_ensemble.main([*smoke_models["overrides"], "policy.members=0"])
+    with pytest.raises(StageInputError, match="make train-vae SCALE=smoke"):
+        train_ensemble.main(smoke_models["overrides"])  # the empty store of `mlflow_store`
+    with tracking_uri(smoke_models["uri"]), pytest.raises(ConfigError, match="10-d latent"):
+        train_ensemble.main([*smoke_models["overrides"], "vae.latent_dim=8"])

@@ -1,0 +1,104 @@
+"""Algorithm 1: mixture maths against brute force and torch.distributions; batched vs looped."""
+
+import itertools
+
+import pytest
+import torch
+from torch.distributions import Categorical, MixtureSameFamily, Normal
+
+from pipeline.data.normalisation import RangeNormaliser
+from pipeline.models.cmvae import CMVAE
+from pipeline.models.mixture import mixture_moments, mixture_nll
+from pipeline.models.policies import PolicyEnsemble
+from pipeline.models.predictive import PredictivePolicy
+
+
+@pytest.fixture
+def components():
+    torch.manual_seed(0)
+    n, m, b, k = 3, 5, 7, 4
+    return torch.randn(n, m, b, k), torch.rand(n, m, b, k) + 0.05
+
+
+def test_moments_against_loops(components):
+    means, variances = components
+    n, m = means.shape[:2]
+    out = mixture_moments(means, variances)
+    total_mean = sum(means[i, j] for i, j in itertools.product(range(n), range(m))) / (n * m)
+    second = sum(
+        variances[i, j] + means[i, j] ** 2 for i, j in itertools.product(range(n), range(m))
+    ) / (n * m)
+    torch.testing.assert_close(out.mean, total_mean)
+    torch.testing.assert_close(out.variance, second - total_mean**2)
+    torch.testing.assert_close(out.aleatoric + out.epistemic + out.input, out.variance)
+    per_sample_mean = [sum(means[i, j] for j in range(m)) / m for i in range(n)]
+    input_part = sum((mu - total_mean) ** 2 for mu in per_sample_mean) / n
+    torch.testing.assert_close(out.input, input_part)
+
+
+def test_moments_and_nll_against_mixture_same_family(components):
+    means, variances = components
+    n, m, b, k = means.shape
+    flat_means = means.reshape(n * m, b, k).permute(1, 2, 0)
+    flat_std = variances.sqrt().reshape(n * m, b, k).permute(1, 2, 0)
+    mixture = MixtureSameFamily(
+        Categorical(logits=torch.zeros(b, k, n * m)), Normal(flat_means, flat_std)
+    )
+    out = mixture_moments(means, variances)
+    torch.testing.assert_close(out.mean, mixture.mean)
+    torch.testing.assert_close(out.variance, mixture.variance)
+    target = torch.randn(b, k)
+    torch.testing.assert_close(mixture_nll(means, variances, target), -mixture.log_prob(target))
+
+
+def looped_algorithm_1(policy: PredictivePolicy, pixels: torch.Tensor, z: torch.Tensor):
+    """The paper's double loop over samples and members, as written."""
+    mu_pi, var_pi = [], []
+    for n in range(z.shape[0]):
+        row_mu, row_var = [], []
+        for i in range(policy.members):
+            mean, var = policy.head(z[n], members=i + 1)
+            row_mu.append(mean[i])
+            row_var.append(var[i])
+        mu_pi.append(torch.stack(row_mu))
+        var_pi.append(torch.stack(row_var))
+    return mixture_moments(torch.stack(mu_pi), torch.stack(var_pi))
+
+
+def test_batched_equals_looped():
+    torch.manual_seed(3)
+    encoder = CMVAE(10, "light", "unconstrained").eval()
+    head = PolicyEnsemble(5, 10, [32, 16], 4, 1e-4).eval()
+    norm = RangeNormaliser([-1, -3, -3, -1], [7, 3, 3, 1])
+    policy = PredictivePolicy(encoder, head, samples=5, members=5, commands=norm, seed=11)
+    pixels = torch.randint(0, 255, (2, 3, 64, 64), dtype=torch.uint8)
+    with torch.no_grad():
+        batched = policy.predict(pixels)
+        policy.reseed(11)
+        x = pixels.float() / 127.5 - 1.0
+        mu, logvar = encoder.encode(x)
+        z = policy.latent_samples(mu, logvar)
+        looped = looped_algorithm_1(policy, pixels, z)
+    for a, b in zip(
+        (batched.mean, batched.variance, batched.epistemic, batched.input),
+        (looped.mean, looped.variance, looped.epistemic, looped.input),
+    ):
+        torch.testing.assert_close(a, b)
+
+
+def test_samples_change_the_prediction_and_seed_fixes_it():
+    torch.manual_seed(4)
+    encoder = CMVAE(10, "light", "unconstrained").eval()
+    head = PolicyEnsemble(5, 10, [32, 16], 4, 1e-4).eval()
+    norm = RangeNormaliser([-1, -3, -3, -1], [7, 3, 3, 1])
+    pixels = torch.randint(0, 255, (3, 64, 64), dtype=torch.uint8)
+    one = PredictivePolicy(encoder, head, 1, 5, norm, seed=0)(pixels)
+    five = PredictivePolicy(encoder, head, 5, 5, norm, seed=0)(pixels)
+    again = PredictivePolicy(encoder, head, 5, 5, norm, seed=0)(pixels)
+    assert one[0].shape == (4,)
+    assert (
+        float(five[4].sum()) > 0.0 and float(one[4].sum()) == 0.0
+    )  # input-induced std needs N > 1
+    torch.testing.assert_close(five[0], again[0])
+    with pytest.raises(ValueError, match="samples must be at least 1"):
+        PredictivePolicy(encoder, head, 0, 5, norm)

@@ -1,0 +1,89 @@
+"""The CM-VAE: maths, shapes, and real smoke-scale training through MLflow."""
+
+import mlflow
+import pytest
+import torch
+from torch.distributions import Normal, kl_divergence
+
+from pipeline import train_vae
+from pipeline.cli import StageInputError
+from pipeline.config import ConfigError, load_config
+from pipeline.models.cmvae import CMVAE, gaussian_kl
+from tests.conftest import tracking_uri
+
+
+def test_kl_matches_torch_distributions():
+    torch.manual_seed(0)
+    mu, logvar = torch.randn(64, 10), torch.randn(64, 10)
+    expected = kl_divergence(Normal(mu, (0.5 * logvar).exp()), Normal(0.0, 1.0))
+    torch.testing.assert_close(gaussian_kl(mu, logvar), expected)
+
+
+@pytest.mark.parametrize("decoder", ["light", "reference"])
+@pytest.mark.parametrize("gate_head", ["unconstrained", "constrained"])
+def test_shapes(decoder, gate_head):
+    model = CMVAE(10, decoder, gate_head)
+    recon, gate, mu, logvar = model(torch.rand(3, 3, 64, 64) * 2 - 1)
+    assert recon.shape == (3, 3, 64, 64) and gate.shape == (3, 4)
+    assert mu.shape == logvar.shape == (3, 10)
+    assert recon.abs().max() <= 1.0
+
+
+def test_training_run(smoke_models):
+    mlflow.set_tracking_uri(smoke_models["uri"])
+    run = mlflow.get_run(smoke_models["vae_run"])
+    assert run.info.status == "FINISHED" and run.data.tags["stage"] == "train-vae"
+    for name in (
+        "train_loss",
+        "val_loss",
+        "val_recon_mse",
+        "val_kl",
+        "posterior_sigma_mean",
+        "val_gate_mae_r",
+        "val_gate_mae_theta",
+        "val_gate_mae_psi",
+        "val_gate_mae_phi",
+        "train_img_per_s",
+    ):
+        assert name in run.data.metrics, (name, sorted(run.data.metrics))
+    assert run.data.metrics["posterior_sigma_mean"] > 0.0
+    assert run.data.params["lineage.collect_run_id"] != "none"
+    assert len(run.data.params["lineage.dataset_hash"]) == 64
+    client = mlflow.MlflowClient()
+    assert [a.path for a in client.list_artifacts(run.info.run_id, "model")] == ["model/cmvae.pt"]
+    figures = {a.path for a in client.list_artifacts(run.info.run_id, "figures")}
+    assert figures == {
+        "figures/reconstructions.png",
+        "figures/latent_traversal.png",
+        "figures/gate_pose_scatter.png",
+    }
+
+
+def test_checkpoint_round_trip_weights_only(smoke_models):
+    with tracking_uri(smoke_models["uri"]):
+        cfg = load_config(smoke_models["overrides"])
+        model, run_id = train_vae.load_cmvae(cfg)
+        again, _ = train_vae.load_cmvae(cfg, run_id)
+    assert run_id == smoke_models["vae_run"]
+    x = torch.rand(2, 3, 64, 64) * 2 - 1
+    torch.testing.assert_close(model.encode(x), again.encode(x))
+
+
+def test_rerun_reuses_then_resumes(smoke_models):
+    with tracking_uri(smoke_models["uri"]):
+        assert train_vae.main(smoke_models["overrides"]) == smoke_models["vae_run"]
+        # An interrupted run leaves last.ckpt and no finished run: the next call resumes.
+        ckpt = train_vae.main([*smoke_models["overrides"], "vae.lr=0.0005"])
+        mlflow.MlflowClient().set_terminated(ckpt, "FAILED")
+        resumed = train_vae.main([*smoke_models["overrides"], "vae.lr=0.0005"])
+        params = mlflow.get_run(resumed).data.params
+    assert resumed != ckpt and params["resumed_from"].endswith("last.ckpt")
+
+
+def test_bad_input(tmp_path, mlflow_store):
+    with pytest.raises(StageInputError, match="make collect SCALE=smoke"):
+        train_vae.main(["scale=smoke", f"paths.datasets={tmp_path}"])
+    with pytest.raises(ConfigError, match="latent_dim must be at least 1"):
+        train_vae.main(["scale=smoke", "vae.latent_dim=0"])
+    with pytest.raises(ConfigError, match="unknown vae.decoder 'huge'"):
+        train_vae.main(["scale=smoke", "vae.decoder=huge"])
