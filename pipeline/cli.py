@@ -5,13 +5,8 @@ from __future__ import annotations
 import sys
 from collections.abc import Callable
 
-from pipeline.config import ConfigError
 from pipeline.data.schema import DatasetError
-
-
-class StageInputError(RuntimeError):
-    """An earlier stage's output is missing; the message names the make target to run."""
-
+from pipeline.errors import ConfigError, StageInputError
 
 EXPECTED_ERRORS = (ConfigError, DatasetError, StageInputError)
 

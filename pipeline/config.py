@@ -13,12 +13,10 @@ from hydra.errors import HydraException
 from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
+from pipeline.errors import ConfigError
+
 PROJECT_ROOT = Path(__file__).resolve().parent.parent
 CONF_DIR = PROJECT_ROOT / "conf"
-
-
-class ConfigError(ValueError):
-    """A bad override or value: the message says which and what is accepted."""
 
 
 def _compose(overrides: list[str]) -> DictConfig:
@@ -91,6 +89,17 @@ def ensure_writable_dir(path: Path) -> Path:
     except OSError as error:
         raise ConfigError(f"output directory {path} is not writable ({error.strerror})") from None
     return path
+
+
+def require_positive(section: DictConfig, prefix: str, keys: tuple[str, ...]) -> None:
+    for key in keys:
+        if section[key] < 1:
+            raise ConfigError(f"{prefix}.{key} must be at least 1, got {section[key]}")
+
+
+def require_fraction(value: float, name: str) -> None:
+    if not 0.0 < value < 1.0:
+        raise ConfigError(f"{name} must be in (0, 1), got {value}")
 
 
 def as_dict(cfg: DictConfig) -> dict:

@@ -23,6 +23,7 @@ from scipy import stats
 from pipeline.data.normalisation import RangeNormaliser
 from pipeline.models.cmvae import CMVAE
 from pipeline.models.predictive import STD_KEYS, ModelSpec, PredictivePolicy, as_tensordict_policy
+from pipeline.plotting import plt, save
 from pipeline.seeding import derive_seed
 from pipeline.sim.env import DroneRacingEnv, expert_policy
 from pipeline.sim.rollout import fly
@@ -188,11 +189,6 @@ def write_table(rows: list[dict[str, Any]], directory: Path) -> tuple[Path, Path
 def bar_chart(
     summary, models: Sequence[str], levels: Sequence[Sequence[float]], path: Path
 ) -> Path:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     fig, ax = plt.subplots(figsize=(7, 3.6))
     width = 0.8 / len(models)
     for i, model in enumerate(models):
@@ -205,7 +201,4 @@ def bar_chart(
     ax.set_xticklabels([f"RN={rn:g}, HN={hn:g}" for rn, hn in levels])
     ax.set_ylabel("gates traversed (of 32), mean ± 95% CI")
     ax.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save(fig, path, dpi=110)

@@ -24,6 +24,7 @@ from omegaconf import OmegaConf
 from pipeline import cli, tracking
 from pipeline import eval as evaluate
 from pipeline.config import ConfigError, load_config
+from pipeline.plotting import plt, save
 
 ALIASES = {"samples": "eval.samples", "members": "eval.members"}
 NOISE_KEYS = ("track.radius_noise", "track.height_noise")
@@ -134,11 +135,6 @@ def summary_table(rows: list[dict], keys: list[str]) -> str:
 
 def sweep_plot(rows: list[dict], keys: list[str], path: Path) -> Path:
     """Gates against the first swept value, one line per (other values, model, level)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     first, rest = keys[0], keys[1:]
     fig, ax = plt.subplots(figsize=(6, 3.8))
     series: dict[tuple, list[dict]] = {}
@@ -161,10 +157,7 @@ def sweep_plot(rows: list[dict], keys: list[str], path: Path) -> Path:
     ax.set_xlabel(first)
     ax.set_ylabel("gates traversed, mean ± 95% CI")
     ax.legend(fontsize=6)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save(fig, path, dpi=110)
 
 
 if __name__ == "__main__":

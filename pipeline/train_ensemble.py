@@ -22,10 +22,16 @@ from omegaconf import DictConfig, OmegaConf
 from torch.utils.data import DataLoader, TensorDataset
 
 from pipeline import cli, tracking
-from pipeline.config import ConfigError, load_config, project_path
+from pipeline.config import (
+    ConfigError,
+    load_config,
+    project_path,
+    require_fraction,
+    require_positive,
+)
 from pipeline.data.dataset import images_to_tensor
 from pipeline.data.normalisation import RangeNormaliser
-from pipeline.data.schema import config_hash, content_hash, open_dataset
+from pipeline.data.schema import config_hash, content_hash, open_dataset, require_dataset
 from pipeline.models import plots
 from pipeline.models.cmvae import CMVAE
 from pipeline.models.policies import PolicyEnsemble, bc_mlp
@@ -39,20 +45,14 @@ WEIGHTS = {"bc": "bc.pt", "ensemble": "ensemble.pt"}
 
 def validate(cfg: DictConfig) -> Path:
     policy = cfg.policy
-    if policy.members < 1:
-        raise ConfigError(f"policy.members must be at least 1, got {policy.members}")
-    for key in ("epochs", "bc_epochs", "batch_size", "encode_batch"):
-        if policy[key] < 1:
-            raise ConfigError(f"policy.{key} must be at least 1, got {policy[key]}")
-    if not 0.0 < policy.val_fraction < 1.0:
-        raise ConfigError(f"policy.val_fraction must be in (0, 1), got {policy.val_fraction}")
-    path = project_path(cfg.paths.datasets) / "policy.h5"
-    if not path.exists():
-        raise cli.StageInputError(
-            f"no policy dataset at {path}; run `make collect SCALE={cfg.scale.name}`"
-        )
-    open_dataset(path, "policy", (cfg.sim.camera.height, cfg.sim.camera.width)).close()
-    return path
+    require_positive(
+        policy, "policy", ("members", "epochs", "bc_epochs", "batch_size", "encode_batch")
+    )
+    require_fraction(policy.val_fraction, "policy.val_fraction")
+    camera = cfg.sim.camera
+    return require_dataset(
+        project_path(cfg.paths.datasets), "policy", (camera.height, camera.width), cfg.scale.name
+    )
 
 
 @torch.no_grad()

@@ -21,9 +21,15 @@ from lightning.pytorch.loggers import MLFlowLogger
 from omegaconf import DictConfig, OmegaConf
 
 from pipeline import cli, tracking
-from pipeline.config import ConfigError, load_config, project_path
+from pipeline.config import (
+    ConfigError,
+    load_config,
+    project_path,
+    require_fraction,
+    require_positive,
+)
 from pipeline.data.datamodule import InMemoryDataModule
-from pipeline.data.schema import config_hash, content_hash, open_dataset
+from pipeline.data.schema import config_hash, content_hash, require_dataset
 from pipeline.models import plots
 from pipeline.models.cmvae import CMVAE
 from pipeline.models.store import find_run, load_weights, save_weights
@@ -48,19 +54,15 @@ def validate(cfg: DictConfig) -> Path:
         CMVAE(vae.latent_dim, vae.decoder, vae.gate_head)
     except ValueError as error:
         raise ConfigError(str(error)) from None
-    for key in ("epochs", "batch_size"):
-        if vae[key] < 1:
-            raise ConfigError(f"vae.{key} must be at least 1, got {vae[key]}")
-    if not 0.0 < vae.val_fraction < 1.0:
-        raise ConfigError(f"vae.val_fraction must be in (0, 1), got {vae.val_fraction}")
-    path = project_path(cfg.paths.datasets) / "perception.h5"
-    if not path.exists():
-        raise cli.StageInputError(
-            f"no perception dataset at {path}; run `make collect SCALE={cfg.scale.name}`"
-        )
+    require_positive(vae, "vae", ("epochs", "batch_size"))
+    require_fraction(vae.val_fraction, "vae.val_fraction")
     camera = cfg.sim.camera
-    open_dataset(path, "perception", (camera.height, camera.width)).close()
-    return path
+    return require_dataset(
+        project_path(cfg.paths.datasets),
+        "perception",
+        (camera.height, camera.width),
+        cfg.scale.name,
+    )
 
 
 def run_key(cfg: DictConfig, data_hash: str) -> str:

@@ -8,8 +8,8 @@ import torch
 from torch import nn
 
 from pipeline import train_ensemble
-from pipeline.cli import StageInputError
 from pipeline.config import ConfigError
+from pipeline.errors import StageInputError
 from pipeline.models.cmvae import CMVAE
 from pipeline.models.policies import PolicyEnsemble, gaussian_nll
 from pipeline.train_ensemble import encode_dataset

@@ -6,8 +6,8 @@ import torch
 from torch.distributions import Normal, kl_divergence
 
 from pipeline import train_vae
-from pipeline.cli import StageInputError
 from pipeline.config import ConfigError, load_config
+from pipeline.errors import StageInputError
 from pipeline.models.cmvae import CMVAE, gaussian_kl
 from tests.conftest import tracking_uri
 

@@ -4,11 +4,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+from pipeline.plotting import plt, save
 
 
 def image_grid(
@@ -24,9 +22,4 @@ def image_grid(
             ax.imshow(images[k])
             if titles:
                 ax.set_title(titles[k], fontsize=5)
-    fig.tight_layout(pad=0.2)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
+    return save(fig, path, dpi=100, pad=0.2)

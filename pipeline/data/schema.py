@@ -19,6 +19,8 @@ from typing import Any
 import h5py
 import numpy as np
 
+from pipeline.errors import StageInputError
+
 SCHEMA_VERSION = 1
 IMAGE_CHUNK = 1  # one image per chunk: cheap shuffled reads
 COMPRESSION = "gzip"
@@ -152,6 +154,15 @@ def open_dataset(path: Path | str, kind: str | None = None, image_size=None) -> 
         file.close()
         raise
     return file
+
+
+def require_dataset(directory: Path, kind: str, image_size, scale: str) -> Path:
+    """Path of a stage input, checked to be a dataset of this schema; else says what to run."""
+    path = Path(directory) / f"{kind}.h5"
+    if not path.exists():
+        raise StageInputError(f"no {kind} dataset at {path}; run `make collect SCALE={scale}`")
+    open_dataset(path, kind, image_size).close()
+    return path
 
 
 def content_hash(path: Path | str) -> str:

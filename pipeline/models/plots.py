@@ -5,12 +5,10 @@ from __future__ import annotations
 from collections.abc import Sequence
 from pathlib import Path
 
-import matplotlib
+import numpy as np
+import torch
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-import torch  # noqa: E402
+from pipeline.plotting import plt, save
 
 
 def to_uint8(images: torch.Tensor) -> np.ndarray:
@@ -38,10 +36,7 @@ def image_rows(rows: Sequence[tuple[str, np.ndarray]], path: Path) -> Path:
             if c < len(images):
                 ax.imshow(images[c])
         axes[r, 0].set_title(label, fontsize=7, loc="left")
-    fig.tight_layout(pad=0.2)
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return Path(path)
+    return save(fig, path, dpi=100, pad=0.2)
 
 
 def predicted_vs_true(
@@ -75,7 +70,4 @@ def predicted_vs_true(
         ax.plot([lo, hi], [lo, hi], "k--", lw=0.8)
         ax.set_xlabel(f"true {names[j]} [{units[j]}]")
         ax.set_ylabel(f"predicted {names[j]}")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return Path(path)
+    return save(fig, path, dpi=110)

@@ -16,7 +16,7 @@ from mlflow.entities import Run
 from omegaconf import DictConfig
 
 from pipeline import tracking
-from pipeline.cli import StageInputError
+from pipeline.errors import StageInputError
 
 WEIGHTS_DIR = "model"
 

@@ -5,13 +5,10 @@ from __future__ import annotations
 from collections.abc import Sequence
 from pathlib import Path
 
-import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from pipeline.sim.track import Track  # noqa: E402
+from pipeline.plotting import plt, save
+from pipeline.sim.track import Track
 
 
 def draw_track(ax, track: Track, opening: float) -> None:
@@ -41,9 +38,4 @@ def plot_flights(
         ax.set_ylabel("y [m]")
         if flights:
             ax.legend(fontsize=6, loc="upper right")
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save(fig, path, dpi=110)

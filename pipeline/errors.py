@@ -1,0 +1,9 @@
+"""Errors that end a stage with a one-line message (see `pipeline.cli`)."""
+
+
+class ConfigError(ValueError):
+    """A bad override or value: the message says which and what is accepted."""
+
+
+class StageInputError(RuntimeError):
+    """An earlier stage's output is missing; the message names the make target to run."""
