@@ -1,6 +1,7 @@
 """`make bench`: every benchmark, printed as a table and logged to MLflow (stage=bench).
 
 Usage: python -m benchmarks.run [scale=default] [hydra overrides]
+Each figure is a ratio of two variants measured in the same run, medians over repeats.
 """
 
 from __future__ import annotations
@@ -8,31 +9,49 @@ from __future__ import annotations
 import json
 
 import mlflow
+from omegaconf import OmegaConf
 
-from benchmarks import collect_speed
+from benchmarks import collect_speed, policy_speed, training_speed
 from pipeline import cli, tracking
 from pipeline.config import as_dict, load_config
 
-GOALS = {
-    "perception_vs_raw_camera": 0.7,
-    "perception_two_vs_one_workers": 1.6,
-    "policy_two_vs_one_workers": 1.6,
+GOALS = {  # metric: (goal, higher is better)
+    "perception_vs_raw_camera": (0.7, True),
+    "perception_two_vs_one_workers": (1.6, True),
+    "policy_two_vs_one_workers": (1.6, True),
+    "vae_default_vs_fp32_reference": (2.0, True),
+    "vae_light_bf16_cl_lightning_overhead": (0.10, False),
+    "vae_reference_fp32_lightning_overhead": (0.10, False),
+    "ensemble_vectorised_speedup": (3.5, True),
+    "ui5_vs_ui1": (1.2, False),
+    "head_naive_vs_batched_ui5": (10.0, True),
 }
 
 
 def main(overrides: list[str]) -> dict[str, float]:
     """Run the benchmarks and log them."""
     cfg = load_config(overrides)
+    plain = as_dict(cfg)
     with tracking.stage_run(cfg, "bench"):
-        results = collect_speed.run(as_dict(cfg))
+        results = collect_speed.run(plain)
+        results.update(
+            training_speed.vae(
+                OmegaConf.to_container(cfg.vae), OmegaConf.to_container(cfg.normalisation.gate_pose)
+            )
+        )
+        results.update(training_speed.ensemble())
+        results.update(policy_speed.latency(plain))
+        results.update(policy_speed.closed_loop(plain, results["pyflyt_sim_s_per_wall_s"]))
         mlflow.log_metrics(results)
         mlflow.log_dict(results, "bench.json")
-    print(f"{'metric':36s} {'value':>10s} {'goal':>8s}")
+    print(f"{'metric':42s} {'value':>10s}  goal")
     for name, value in results.items():
         goal = GOALS.get(name)
-        verdict = "" if goal is None else ("ok" if value >= goal else "MISSED")
-        mark = "" if goal is None else f">= {goal:.1f} {verdict}"
-        print(f"{name:36s} {value:10.2f} {mark:>8s}")
+        mark = ""
+        if goal is not None:
+            ok = value >= goal[0] if goal[1] else value <= goal[0]
+            mark = f"{'>=' if goal[1] else '<='} {goal[0]:g} {'ok' if ok else 'MISSED'}"
+        print(f"{name:42s} {value:10.3f}  {mark}")
     print(json.dumps(results))
     return results
 

@@ -20,7 +20,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from pipeline import cli, evaluation, tracking
 from pipeline.config import ConfigError, as_dict, load_config
-from pipeline.models.predictive import ModelSpec, paper_models
+from pipeline.models.predictive import ACTIONS, PROPAGATIONS, ModelSpec, paper_models
 from pipeline.models.store import find_run, load_weights
 from pipeline.sim.plots import plot_flights
 from pipeline.sim.track import validate_noise
@@ -40,6 +40,12 @@ def model_specs(cfg: DictConfig) -> dict[str, ModelSpec]:
 
 
 def validate(cfg: DictConfig) -> None:
+    if cfg.policy.propagation not in PROPAGATIONS:
+        raise ConfigError(
+            f"unknown policy.propagation {cfg.policy.propagation!r}; accepted: {list(PROPAGATIONS)}"
+        )
+    if cfg.policy.action not in ACTIONS:
+        raise ConfigError(f"unknown policy.action {cfg.policy.action!r}; accepted: {list(ACTIONS)}")
     if cfg.eval.samples < 1:
         raise ConfigError(f"eval.samples must be at least 1, got {cfg.eval.samples}")
     if not 1 <= cfg.eval.members <= cfg.policy.members:
@@ -157,6 +163,8 @@ def log_children(cfg, parent_id: str, summary, models, levels, specs: dict[str, 
             ):
                 mlflow.log_params(
                     {
+                        "propagation": cfg.policy.propagation if spec else "none",
+                        "action": cfg.policy.action if spec else "none",
                         "model": model,
                         "samples": spec.samples if spec else 0,
                         "members": spec.members if spec else 0,

@@ -84,8 +84,19 @@ def init_worker(
         encoder.load_state_dict(encoder_payload["state_dict"])
         norm = RangeNormaliser.from_cfg(plain["normalisation"]["commands"])
         nets = {kind: build_head(payload) for kind, payload in heads.items()}
+        test_time = plain["policy"]
+        unscented = tuple(test_time["unscented"][k] for k in ("alpha", "beta", "kappa"))
         for name, spec in specs.items():
-            policy = PredictivePolicy(encoder, nets[spec.head], spec.samples, spec.members, norm)
+            policy = PredictivePolicy(
+                encoder,
+                nets[spec.head],
+                spec.samples,
+                spec.members,
+                norm,
+                propagation=test_time["propagation"] if spec.head == "ensemble" else "mc",
+                action=test_time["action"] if spec.head == "ensemble" else "mean",
+                unscented=unscented,
+            )
             policies[name] = (policy, as_tensordict_policy(policy))
     _WORKER["policies"] = policies
 

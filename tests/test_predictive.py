@@ -8,7 +8,7 @@ from torch.distributions import Categorical, MixtureSameFamily, Normal
 
 from pipeline.data.normalisation import RangeNormaliser
 from pipeline.models.cmvae import CMVAE
-from pipeline.models.mixture import mixture_moments, mixture_nll
+from pipeline.models.mixture import densest_mode, mixture_moments, mixture_nll, sigma_points
 from pipeline.models.policies import PolicyEnsemble
 from pipeline.models.predictive import PredictivePolicy
 
@@ -102,3 +102,46 @@ def test_samples_change_the_prediction_and_seed_fixes_it():
     torch.testing.assert_close(five[0], again[0])
     with pytest.raises(ValueError, match="samples must be at least 1"):
         PredictivePolicy(encoder, head, 0, 5, norm)
+
+
+def test_sigma_points_are_exact_through_a_linear_map():
+    torch.manual_seed(5)
+    d = 10
+    mu, logvar = torch.randn(3, d, dtype=torch.float64), torch.randn(3, d, dtype=torch.float64)
+    a, b = torch.randn(4, d, dtype=torch.float64), torch.randn(4, dtype=torch.float64)
+    points, wm, wc = sigma_points(mu, logvar, alpha=1.0, beta=2.0, kappa=0.0)
+    assert points.shape == (2 * d + 1, 3, d)
+    y = points @ a.T + b  # (2d+1, 3, 4)
+    mean = (wm[:, None, None] * y).sum(0)
+    cov = torch.einsum("p,pbi,pbj->bij", wc, y - mean, y - mean)
+    torch.testing.assert_close(mean, mu @ a.T + b)
+    expected = a @ torch.diag_embed(logvar.exp()) @ a.T
+    torch.testing.assert_close(cov, expected)
+
+
+def test_unscented_propagation_is_deterministic():
+    torch.manual_seed(6)
+    encoder = CMVAE(10, "light", "unconstrained").eval()
+    head = PolicyEnsemble(5, 10, [32, 16], 4, 1e-4).eval()
+    norm = RangeNormaliser([-1, -3, -3, -1], [7, 3, 3, 1])
+    pixels = torch.randint(0, 255, (3, 64, 64), dtype=torch.uint8)
+    a = PredictivePolicy(encoder, head, 5, 5, norm, seed=0, propagation="unscented")(pixels)
+    b = PredictivePolicy(encoder, head, 5, 5, norm, seed=99, propagation="unscented")(pixels)
+    for x, y in zip(a, b):
+        torch.testing.assert_close(x, y)
+    assert float(a[4].sum()) > 0.0  # the sigma points still carry the input uncertainty
+    mean_only = PredictivePolicy(encoder, head, 5, 5, norm, propagation="mean")(pixels)
+    assert float(mean_only[4].sum()) == 0.0
+    with pytest.raises(ValueError, match="unknown policy.propagation"):
+        PredictivePolicy(encoder, head, 5, 5, norm, propagation="magic")
+
+
+def test_mode_rule_picks_the_heavier_mode_of_a_bimodal_mixture():
+    # Two clusters per command: 6 components near -1 (heavier), 4 near +2; the mean lies between.
+    means = torch.tensor([-1.0, -1.05, -0.95, -1.02, -0.98, -1.0, 2.0, 2.05, 1.95, 2.0])
+    means = means.reshape(2, 5, 1, 1).expand(2, 5, 1, 4).clone()
+    variances = torch.full_like(means, 0.01)
+    mode = densest_mode(means, variances)
+    mean = mixture_moments(means, variances).mean
+    torch.testing.assert_close(mode, torch.full((1, 4), -1.0), atol=0.02, rtol=0)
+    assert float(mean[0, 0]) == pytest.approx(0.2, abs=0.05)

@@ -10,3 +10,10 @@ bc_epochs: 40
 val_fraction: 0.1        # of the episodes, held out whole
 seed: ${seed}
 encode_batch: 512        # images per encoder call when caching q(z|x) of the policy set
+# Test time (eval, sweeps): how q(z|x) is propagated and how the command is chosen.
+propagation: mc          # mc (the paper's N samples) | unscented (2d+1 sigma points) | mean (z = mu)
+action: mean             # mean (the paper: mixture mean) | mode (densest mode of the mixture)
+unscented:               # sigma-point spread; alpha = 1e-3 is unstable in float32 here
+  alpha: 1.0
+  beta: 2.0
+  kappa: 0.0

@@ -1,7 +1,9 @@
 """Equal-weight Gaussian mixtures over latent samples x ensemble members (Algorithm 1's maths).
 
-Component means and variances have shape (N, M, ..., K): N latent samples, M members, any
+Component means and variances have shape (N, M, ..., K): N latent points, M members, any
 batch dims, K command components. Population moments throughout (divide by N and M, not N-1).
+Latent points may carry weights (the unscented transform's sigma points); by default they are
+equally weighted samples.
 """
 
 from __future__ import annotations
@@ -23,15 +25,76 @@ class Predictive:
     input: torch.Tensor  # Var_n(mean_m mu_nm)
 
 
-def mixture_moments(means: torch.Tensor, variances: torch.Tensor) -> Predictive:
+def mixture_moments(
+    means: torch.Tensor,
+    variances: torch.Tensor,
+    mean_weights: torch.Tensor | None = None,
+    cov_weights: torch.Tensor | None = None,
+) -> Predictive:
+    """Moments of the mixture; weights (N,) over latent points default to 1/N each."""
+    n = means.shape[0]
+    shape = (n,) + (1,) * (means.dim() - 2)
+    wm = torch.full((n,), 1.0 / n, dtype=means.dtype) if mean_weights is None else mean_weights
+    wc = wm if cov_weights is None else cov_weights
+    wm, wc = wm.to(means).reshape(shape), wc.to(means).reshape(shape)
     member_mean = means.mean(dim=1)  # (N, ..., K)
-    mean = member_mean.mean(dim=0)
-    aleatoric = variances.mean(dim=(0, 1))
-    epistemic = (means - member_mean.unsqueeze(1)).pow(2).mean(dim=(0, 1))
-    input_induced = (member_mean - mean).pow(2).mean(dim=0)
+    mean = (wm * member_mean).sum(dim=0)
+    aleatoric = (wm * variances.mean(dim=1)).sum(dim=0)
+    epistemic = (wm * (means - member_mean.unsqueeze(1)).pow(2).mean(dim=1)).sum(dim=0)
+    input_induced = (wc * (member_mean - mean).pow(2)).sum(dim=0)
     return Predictive(
         mean, aleatoric + epistemic + input_induced, aleatoric, epistemic, input_induced
     )
+
+
+def sigma_points(
+    mu: torch.Tensor, logvar: torch.Tensor, alpha: float, beta: float, kappa: float
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Unscented transform of N(mu, diag(exp(logvar))): (2d+1, ..., d) points and their weights."""
+    d = mu.shape[-1]
+    lam = alpha**2 * (d + kappa) - d
+    spread = math.sqrt(d + lam) * (0.5 * logvar).exp()  # (..., d)
+    eye = torch.eye(d, dtype=mu.dtype)
+    offsets = eye.reshape(d, *([1] * (mu.dim() - 1)), d) * spread.unsqueeze(0)  # (d, ..., d)
+    points = torch.cat([mu.unsqueeze(0), mu + offsets, mu - offsets], dim=0)
+    wm = torch.full((2 * d + 1,), 1.0 / (2 * (d + lam)), dtype=mu.dtype)
+    wc = wm.clone()
+    wm[0] = lam / (d + lam)
+    wc[0] = lam / (d + lam) + (1 - alpha**2 + beta)
+    return points, wm, wc
+
+
+def densest_mode(
+    means: torch.Tensor,
+    variances: torch.Tensor,
+    weights: torch.Tensor | None = None,
+    iterations: int = 10,
+) -> torch.Tensor:
+    """Per command component, the densest mode of the 1-d mixture over all N*M components.
+
+    Starts at the component mean of highest mixture density and climbs with the Gaussian
+    mean-shift fixed point x <- sum_j r_j mu_j / var_j / sum_j r_j / var_j (r_j: responsibilities).
+    """
+    mu = means.flatten(0, 1)  # (C, ..., K)
+    var = variances.flatten(0, 1).clamp_min(1e-12)
+    c = mu.shape[0]
+    log_w = torch.full((c,), -math.log(c), dtype=mu.dtype) if weights is None else weights.log()
+    log_w = log_w.reshape((c,) + (1,) * (mu.dim() - 1))
+
+    def log_components(x: torch.Tensor) -> torch.Tensor:  # x (..., K) -> (C, ..., K)
+        return log_w - 0.5 * (var.log() + (x - mu).pow(2) / var)
+
+    density_at_means = torch.logsumexp(
+        log_w.unsqueeze(1)
+        - 0.5
+        * (var.unsqueeze(1).log() + (mu.unsqueeze(0) - mu.unsqueeze(1)).pow(2) / var.unsqueeze(1)),
+        dim=0,
+    )
+    x = torch.gather(mu, 0, density_at_means.argmax(dim=0, keepdim=True)).squeeze(0)
+    for _ in range(iterations):
+        r = torch.softmax(log_components(x), dim=0)
+        x = (r * mu / var).sum(dim=0) / (r / var).sum(dim=0)
+    return x
 
 
 def mixture_nll(means: torch.Tensor, variances: torch.Tensor, target: torch.Tensor) -> torch.Tensor:

@@ -1,8 +1,14 @@
 """Algorithm 1 as one batched call, usable directly as a TorchRL policy.
 
-image -> q(z|x) -> N latent samples -> all M members on all N*B latents in one call ->
-equal-weight mixture: mean, variance, and the variance split into aleatoric, epistemic and
-input-induced parts. The BC baseline is the same pipe with one sample and a deterministic head.
+image -> q(z|x) -> N latent points -> all M members on all N*B latents in one call ->
+mixture: mean, variance, and the variance split into aleatoric, epistemic and input-induced
+parts. The BC baseline is the same pipe with one sample and a deterministic head.
+
+Propagation of q(z|x) (`policy.propagation`): `mc`, the paper's N random samples; `unscented`,
+the 2d+1 sigma points of the unscented transform (deterministic); `mean`, z = mu only.
+Action rule (`policy.action`): `mean`, the mixture mean (the paper); `mode`, the densest mode
+of the mixture per command component, so that a bimodal prediction does not average into a
+command between two good ones.
 """
 
 from __future__ import annotations
@@ -16,10 +22,12 @@ from torch import nn
 from pipeline.data.dataset import images_to_tensor
 from pipeline.data.normalisation import RangeNormaliser
 from pipeline.models.cmvae import CMVAE
-from pipeline.models.mixture import Predictive, mixture_moments
+from pipeline.models.mixture import Predictive, densest_mode, mixture_moments, sigma_points
 from pipeline.models.policies import PolicyEnsemble
 
 STD_KEYS = ("pred_std_total", "pred_std_aleatoric", "pred_std_epistemic", "pred_std_input")
+PROPAGATIONS = ("mc", "unscented", "mean")
+ACTIONS = ("mean", "mode")
 
 
 @dataclass(frozen=True)
@@ -52,14 +60,24 @@ class PredictivePolicy(nn.Module):
         members: int,
         commands: RangeNormaliser,
         seed: int = 0,
+        propagation: str = "mc",
+        action: str = "mean",
+        unscented: tuple[float, float, float] = (1.0, 2.0, 0.0),
     ):
         super().__init__()
         if samples < 1:
             raise ValueError(f"samples must be at least 1, got {samples}")
         if isinstance(head, PolicyEnsemble) and not 1 <= members <= head.members:
             raise ValueError(f"members must be in 1..{head.members}, got {members}")
+        if propagation not in PROPAGATIONS:
+            raise ValueError(
+                f"unknown policy.propagation {propagation!r}; accepted: {PROPAGATIONS}"
+            )
+        if action not in ACTIONS:
+            raise ValueError(f"unknown policy.action {action!r}; accepted: {ACTIONS}")
         self.encoder, self.head = encoder.eval(), head.eval()
         self.samples, self.members = samples, members
+        self.propagation, self.action, self.unscented = propagation, action, tuple(unscented)
         self.commands = commands
         self.generator = torch.Generator().manual_seed(seed)
 
@@ -71,13 +89,19 @@ class PredictivePolicy(nn.Module):
         noise = torch.randn((self.samples, *mu.shape), generator=self.generator)
         return mu + noise * (0.5 * logvar).exp()
 
-    def predict(self, pixels: torch.Tensor) -> Predictive:
-        """Mixture in normalised command units; means and variances (N, M, B, K) in one call."""
-        single = pixels.dim() == 3
+    def latent_points(self, mu: torch.Tensor, logvar: torch.Tensor):
+        """(points (N, B, d), mean weights, covariance weights) of the propagation method."""
+        if self.propagation == "mean":
+            return mu.unsqueeze(0), None, None
+        if self.propagation == "unscented":
+            return sigma_points(mu, logvar, *self.unscented)
+        return self.latent_samples(mu, logvar), None, None
+
+    def components(self, pixels: torch.Tensor):
+        """Component means and variances (N, M, B, K), normalised units, and point weights."""
         x = images_to_tensor(pixels.movedim(-3, -1) if pixels.dtype == torch.uint8 else pixels)
-        x = x.unsqueeze(0) if single else x
         mu, logvar = self.encoder.encode(x)
-        z = self.latent_samples(mu, logvar)  # (N, B, d)
+        z, wm, wc = self.latent_points(mu, logvar)
         n, b, d = z.shape
         if isinstance(self.head, PolicyEnsemble):
             mean, var = self.head(z.reshape(n * b, d), self.members)  # (M, N*B, K)
@@ -86,26 +110,36 @@ class PredictivePolicy(nn.Module):
         else:
             mean = self.head(z.reshape(n * b, d)).reshape(n, 1, b, -1)
             var = torch.zeros_like(mean)
-        out = mixture_moments(mean, var)
+        return mean, var, wm, wc
+
+    def choose(self, pixels: torch.Tensor) -> tuple[torch.Tensor, Predictive]:
+        """(normalised command under the action rule, mixture) for a batch or one image."""
+        single = pixels.dim() == 3
+        mean, var, wm, wc = self.components(pixels.unsqueeze(0) if single else pixels)
+        out = mixture_moments(mean, var, wm, wc)
+        command = out.mean
+        if self.action == "mode" and bool((var > 0).all()):
+            weights = None
+            if wm is not None:  # sigma-point weights, spread over the members of each point
+                point = wm.clamp_min(0) / wm.clamp_min(0).sum()
+                weights = point.repeat_interleave(mean.shape[1]) / mean.shape[1]
+            command = densest_mode(mean, var, weights)
         if single:
-            out = Predictive(
-                *(
-                    t.squeeze(0)
-                    for t in (out.mean, out.variance, out.aleatoric, out.epistemic, out.input)
-                )
-            )
-        return out
+            command = command.squeeze(0)
+            out = Predictive(*(t.squeeze(0) for t in vars(out).values()))
+        return command, out
+
+    def predict(self, pixels: torch.Tensor) -> Predictive:
+        """The mixture in normalised command units."""
+        return self.choose(pixels)[1]
 
     @torch.no_grad()
     def forward(self, pixels: torch.Tensor):
-        out = self.predict(pixels)
-        action = self.commands.denormalise(out.mean)
+        command, out = self.choose(pixels)
+        action = self.commands.denormalise(command)
         scale = self.commands.scale()
-        stds = [
-            (v.clamp_min(0).sqrt() * scale)
-            for v in (out.variance, out.aleatoric, out.epistemic, out.input)
-        ]
-        return (action, *stds)
+        parts = (out.variance, out.aleatoric, out.epistemic, out.input)
+        return (action, *(v.clamp_min(0).sqrt() * scale for v in parts))
 
 
 def as_tensordict_policy(policy: PredictivePolicy) -> TensorDictModule:

@@ -1,0 +1,116 @@
+"""Policy latency per control step (encoder included, one thread) and closed-loop speed."""
+
+from __future__ import annotations
+
+import statistics
+import time
+
+import torch
+from tensordict.nn import TensorDictModule
+
+from pipeline.data.normalisation import RangeNormaliser
+from pipeline.models.cmvae import CMVAE
+from pipeline.models.mixture import mixture_moments
+from pipeline.models.policies import PolicyEnsemble, bc_mlp
+from pipeline.models.predictive import PredictivePolicy
+from pipeline.sim.env import DroneRacingEnv
+from pipeline.sim.rollout import fly
+
+
+def _median_us(fn, repeats: int = 200) -> float:
+    for _ in range(10):
+        fn()
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - start)
+    return 1e6 * statistics.median(times)
+
+
+def naive_head(head: PolicyEnsemble, z: torch.Tensor, members: int):
+    """Algorithm 1's double loop as written: one member on one latent sample at a time."""
+    mu_pi, var_pi = [], []
+    for n in range(z.shape[0]):
+        row_mu, row_var = [], []
+        for i in range(members):
+            x = z[n]
+            for layer in head.hidden:
+                x = torch.relu(x @ layer.weight[i] + layer.bias[i])
+            mean, raw = (x @ head.head.weight[i] + head.head.bias[i]).split(head.outputs, dim=-1)
+            row_mu.append(mean)
+            row_var.append(torch.nn.functional.softplus(raw) + head.var_floor)
+        mu_pi.append(torch.stack(row_mu))
+        var_pi.append(torch.stack(row_var))
+    return mixture_moments(torch.stack(mu_pi), torch.stack(var_pi))
+
+
+def latency(plain: dict) -> dict[str, float]:
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        torch.manual_seed(0)
+        encoder = CMVAE(10, "light", "unconstrained").eval()
+        ensemble = PolicyEnsemble(5, 10, [256, 16], 4, 1e-4).eval()
+        bc = bc_mlp(10, [256, 16], 4).eval()
+        norm = RangeNormaliser.from_cfg(plain["normalisation"]["commands"])
+        pixels = torch.randint(0, 255, (3, 64, 64), dtype=torch.uint8)
+        out = {}
+        with torch.no_grad():
+            out["latency_bc_us"] = _median_us(
+                lambda: PredictivePolicy(encoder, bc, 1, 1, norm)(pixels)
+            )
+            policies = {n: PredictivePolicy(encoder, ensemble, n, 5, norm) for n in (1, 3, 5, 32)}
+            for n, policy in policies.items():
+                out[f"latency_bce_ui{n}_us"] = _median_us(lambda p=policy: p(pixels))
+            x = pixels.permute(1, 2, 0).unsqueeze(0).float() / 127.5 - 1
+            mu, logvar = encoder.encode(x.permute(0, 3, 1, 2))
+            z = policies[5].latent_samples(mu, logvar)[:, 0]  # (5, d)
+            out["encoder_us"] = _median_us(lambda: encoder.encode(x.permute(0, 3, 1, 2)))
+            out["head_batched_ui5_us"] = _median_us(
+                lambda: mixture_moments(
+                    *(t.reshape(5, 5, 1, 4).transpose(0, 1) for t in ensemble(z, 5))
+                )
+            )
+            out["head_naive_loop_ui5_us"] = _median_us(lambda: naive_head(ensemble, z, 5), 100)
+            out["latency_naive_ui5_us"] = out["encoder_us"] + out["head_naive_loop_ui5_us"]
+        out["ui5_vs_ui1"] = out["latency_bce_ui5_us"] / out["latency_bce_ui1_us"]
+        out["head_naive_vs_batched_ui5"] = (
+            out["head_naive_loop_ui5_us"] / out["head_batched_ui5_us"]
+        )
+        return out
+    finally:
+        torch.set_num_threads(threads)
+
+
+class PayAndFollowExpert(torch.nn.Module):
+    """Computes BCE-UI5 on every frame (its full cost) but flies the expert's command, so the
+    closed-loop timing covers a whole race instead of the first crash."""
+
+    def __init__(self, policy: PredictivePolicy):
+        super().__init__()
+        self.policy = policy
+
+    def forward(self, pixels, expert_action):
+        self.policy(pixels)
+        return expert_action
+
+
+def closed_loop(plain: dict, world_rate: float) -> dict[str, float]:
+    torch.set_num_threads(1)
+    env = DroneRacingEnv(plain, laps=1)
+    norm = RangeNormaliser.from_cfg(plain["normalisation"]["commands"])
+    policy = PredictivePolicy(
+        CMVAE(10, "light", "unconstrained"), PolicyEnsemble(5, 10, [256, 16], 4, 1e-4), 5, 5, norm
+    )
+    module = TensorDictModule(
+        PayAndFollowExpert(policy), in_keys=["pixels", "expert_action"], out_keys=["action"]
+    )
+    rates = []
+    for seed in range(3):
+        start = time.perf_counter()
+        flight = fly(env, module, seed, seed)
+        rates.append(flight.sim_time_s / (time.perf_counter() - start))
+    env.close()
+    rate = statistics.median(rates)
+    return {"closed_loop_sim_s_per_wall_s": rate, "closed_loop_vs_pyflyt": rate / world_rate}

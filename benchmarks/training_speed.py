@@ -1,0 +1,148 @@
+"""Training throughput: the CM-VAE (precision, decoder, Lightning against a plain loop) and the
+policy ensemble (one vectorised step against a Python loop over members; cached latents against
+encoding every batch)."""
+
+from __future__ import annotations
+
+import statistics
+import time
+
+import lightning as L
+import torch
+from torch.utils.data import DataLoader, TensorDataset
+
+from pipeline.models.cmvae import CMVAE
+from pipeline.models.policies import PolicyEnsemble, bc_mlp, gaussian_nll
+from pipeline.models.vae_module import CMVAEModule
+
+
+def _batches(steps: int, batch: int) -> DataLoader:
+    g = torch.Generator().manual_seed(0)
+    images = torch.randint(0, 255, (steps * batch, 64, 64, 3), dtype=torch.uint8, generator=g)
+    gates = torch.rand(steps * batch, 4, generator=g) * torch.tensor([10.0, 1.0, 1.0, 1.0])
+    return DataLoader(TensorDataset(images, gates), batch_size=batch, shuffle=True, drop_last=True)
+
+
+def plain_loop(module: CMVAEModule, loader: DataLoader, bf16: bool) -> tuple[float, float]:
+    """Images/s and the fraction of step time spent waiting for the next batch."""
+    opt = module.configure_optimizers()
+    module.train()
+    waited, start, images = 0.0, time.perf_counter(), 0
+    it = iter(loader)
+    while True:
+        t = time.perf_counter()
+        try:
+            batch = next(it)
+        except StopIteration:
+            break
+        waited += time.perf_counter() - t
+        with torch.autocast("cpu", torch.bfloat16, enabled=bf16):
+            loss = module.training_step(batch, 0)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        images += len(batch[0])
+    total = time.perf_counter() - start
+    return images / total, waited / total
+
+
+def lightning_fit(module: CMVAEModule, loader: DataLoader, bf16: bool) -> float:
+    trainer = L.Trainer(
+        max_epochs=1,
+        accelerator="cpu",
+        devices=1,
+        precision="bf16-mixed" if bf16 else "32-true",
+        logger=False,
+        enable_checkpointing=False,
+        enable_progress_bar=False,
+        enable_model_summary=False,
+        limit_val_batches=0,
+    )
+    start = time.perf_counter()
+    trainer.fit(module, loader)
+    return len(loader) * loader.batch_size / (time.perf_counter() - start)
+
+
+def vae(vae_cfg: dict, gate_ranges: dict, repeats: int = 3) -> dict[str, float]:
+    out: dict[str, float] = {}
+    L.seed_everything(0)
+    for decoder, steps in (("light", 40), ("reference", 12)):
+        for bf16 in (False, True):
+            cfg = {**vae_cfg, "decoder": decoder, "channels_last": bf16}
+            loader = _batches(steps, 64)
+            module = CMVAEModule(cfg, gate_ranges)
+            if bf16:
+                module = module.to(memory_format=torch.channels_last)
+            plain_loop(module, _batches(3, 64), bf16)  # warm-up
+            plain = [plain_loop(module, loader, bf16) for _ in range(repeats)]
+            light = [lightning_fit(module, loader, bf16) for _ in range(repeats)]
+            tag = f"vae_{decoder}_{'bf16_cl' if bf16 else 'fp32'}"
+            out[f"{tag}_plain_img_per_s"] = statistics.median(p[0] for p in plain)
+            out[f"{tag}_lightning_img_per_s"] = statistics.median(light)
+            out[f"{tag}_lightning_overhead"] = (
+                1 - out[f"{tag}_lightning_img_per_s"] / out[f"{tag}_plain_img_per_s"]
+            )
+            out[f"{tag}_data_wait_fraction"] = statistics.median(p[1] for p in plain)
+    out["vae_default_vs_fp32_reference"] = (
+        out["vae_light_bf16_cl_lightning_img_per_s"] / out["vae_reference_fp32_lightning_img_per_s"]
+    )
+    return out
+
+
+def _median_ms(fn, repeats: int = 50) -> float:
+    for _ in range(5):
+        fn()
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - start)
+    return 1000 * statistics.median(times)
+
+
+def ensemble(members: int = 5, batch: int = 64) -> dict[str, float]:
+    torch.manual_seed(0)
+    z, target = torch.randn(batch, 10), torch.randn(batch, 4)
+    vectorised = PolicyEnsemble(members, 10, [256, 16], 4, 1e-4)
+    opt = torch.optim.Adam(vectorised.parameters(), 1e-3)
+    separate = [bc_mlp(10, [256, 16], 8) for _ in range(members)]
+    opts = [torch.optim.Adam(m.parameters(), 1e-3) for m in separate]
+
+    def step_vectorised():
+        mean, var = vectorised(z)
+        loss = gaussian_nll(mean, var, target).mean(dim=(1, 2)).sum()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+
+    def step_loop():
+        for model, o in zip(separate, opts):
+            out = model(z)
+            var = torch.nn.functional.softplus(out[:, 4:]) + 1e-4
+            loss = gaussian_nll(out[:, :4], var, target).mean()
+            o.zero_grad()
+            loss.backward()
+            o.step()
+
+    encoder = CMVAE(10, "light", "unconstrained").eval().requires_grad_(False)
+    images = torch.randint(0, 255, (batch, 64, 64, 3), dtype=torch.uint8)
+    mu, logvar = torch.randn(batch, 10), torch.randn(batch, 10)
+
+    def latents_encoded():
+        with torch.no_grad():
+            m, lv = encoder.encode(images.permute(0, 3, 1, 2).float() / 127.5 - 1)
+        return m + torch.randn_like(m) * (0.5 * lv).exp()
+
+    def latents_cached():
+        return mu + torch.randn_like(mu) * (0.5 * logvar).exp()
+
+    v, loop = _median_ms(step_vectorised), _median_ms(step_loop)
+    enc, cached = _median_ms(latents_encoded, 20), _median_ms(latents_cached)
+    return {
+        "ensemble_step_vectorised_ms": v,
+        "ensemble_step_loop_ms": loop,
+        "ensemble_vectorised_speedup": loop / v,
+        "latents_encode_per_batch_ms": enc,
+        "latents_cached_per_batch_ms": cached,
+        "latents_cached_speedup": enc / cached,
+    }
