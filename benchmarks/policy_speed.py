@@ -63,6 +63,10 @@ def latency(plain: dict) -> dict[str, float]:
             policies = {n: PredictivePolicy(encoder, ensemble, n, 5, norm) for n in (1, 3, 5, 32)}
             for n, policy in policies.items():
                 out[f"latency_bce_ui{n}_us"] = _median_us(lambda p=policy: p(pixels))
+            unscented = PredictivePolicy(encoder, ensemble, 1, 5, norm, propagation="unscented")
+            out["latency_unscented_us"] = _median_us(lambda: unscented(pixels))
+            mode = PredictivePolicy(encoder, ensemble, 5, 5, norm, action="mode")
+            out["latency_bce_ui5_mode_us"] = _median_us(lambda: mode(pixels))
             x = pixels.permute(1, 2, 0).unsqueeze(0).float() / 127.5 - 1
             mu, logvar = encoder.encode(x.permute(0, 3, 1, 2))
             z = policies[5].latent_samples(mu, logvar)[:, 0]  # (5, d)

@@ -32,16 +32,20 @@ def mixture_moments(
     cov_weights: torch.Tensor | None = None,
 ) -> Predictive:
     """Moments of the mixture; weights (N,) over latent points default to 1/N each."""
-    n = means.shape[0]
-    shape = (n,) + (1,) * (means.dim() - 2)
-    wm = torch.full((n,), 1.0 / n, dtype=means.dtype) if mean_weights is None else mean_weights
-    wc = wm if cov_weights is None else cov_weights
-    wm, wc = wm.to(means).reshape(shape), wc.to(means).reshape(shape)
     member_mean = means.mean(dim=1)  # (N, ..., K)
-    mean = (wm * member_mean).sum(dim=0)
-    aleatoric = (wm * variances.mean(dim=1)).sum(dim=0)
-    epistemic = (wm * (means - member_mean.unsqueeze(1)).pow(2).mean(dim=1)).sum(dim=0)
-    input_induced = (wc * (member_mean - mean).pow(2)).sum(dim=0)
+    if mean_weights is None:  # equally weighted samples: plain population means
+        mean = member_mean.mean(dim=0)
+        aleatoric = variances.mean(dim=(0, 1))
+        epistemic = (means - member_mean.unsqueeze(1)).pow(2).mean(dim=(0, 1))
+        input_induced = (member_mean - mean).pow(2).mean(dim=0)
+    else:
+        shape = (means.shape[0],) + (1,) * (means.dim() - 2)
+        wm = mean_weights.to(means).reshape(shape)
+        wc = (mean_weights if cov_weights is None else cov_weights).to(means).reshape(shape)
+        mean = (wm * member_mean).sum(dim=0)
+        aleatoric = (wm * variances.mean(dim=1)).sum(dim=0)
+        epistemic = (wm * (means - member_mean.unsqueeze(1)).pow(2).mean(dim=1)).sum(dim=0)
+        input_induced = (wc * (member_mean - mean).pow(2)).sum(dim=0)
     return Predictive(
         mean, aleatoric + epistemic + input_induced, aleatoric, epistemic, input_induced
     )
