@@ -71,24 +71,17 @@ def dataset_config(plain: dict[str, Any], kind: str) -> str:
     return yaml.safe_dump(relevant, sort_keys=True)
 
 
-def map_units(
-    fn: Callable[[int], Any], indices: Iterable[int], plain: dict, workers: int, pool=None
-) -> Iterator[Any]:
-    """Results of fn over indices, in order, in worker processes (or inline for one worker)."""
-    if pool is None:
-        units.init_worker(plain)
-        yield from map(fn, indices)
-    else:
-        yield from pool.imap(fn, indices)
+def map_units(fn: Callable[[int], Any], indices: Iterable[int], pool) -> Iterator[Any]:
+    """Results of fn over indices, in order: in the worker pool, or inline without one."""
+    yield from map(fn, indices) if pool is None else pool.imap(fn, indices)
 
 
 def collect_perception(plain: dict, writer: DatasetWriter, pool) -> None:
+    """Every perception shard in order; the last shard is cut to the requested count."""
     spec = plain["collect"]["perception"]
     shards = range((spec["images"] + spec["shard_size"] - 1) // spec["shard_size"])
     with tqdm(total=spec["images"], unit="img", desc="perception") as bar:
-        for arrays in map_units(
-            units.perception_shard, shards, plain, plain["collect"]["workers"], pool
-        ):
+        for arrays in map_units(units.perception_shard, shards, pool):
             writer.append(arrays)
             bar.update(len(arrays["images"]))
 
@@ -102,9 +95,7 @@ def collect_policy(plain: dict, writer: DatasetWriter, pool) -> dict[str, float]
         while writer.count < target:
             indices = range(episode, episode + batch)
             episode += batch
-            for result in map_units(
-                units.policy_episode, indices, plain, plain["collect"]["workers"], pool
-            ):
+            for result in map_units(units.policy_episode, indices, pool):
                 if writer.count >= target:
                     break
                 arrays = result["arrays"]
@@ -142,11 +133,11 @@ def main(overrides: list[str]) -> dict[str, Path]:
     image_size = (plain["sim"]["camera"]["height"], plain["sim"]["camera"]["width"])
     paths = {kind: out_dir / f"{kind}.h5" for kind in KINDS}
     with tracking.stage_run(cfg, "collect"):
-        pool = (
-            multiprocessing.get_context("spawn").Pool(workers, units.init_worker, (plain,))
-            if workers > 1
-            else None
-        )
+        if workers > 1:
+            pool = multiprocessing.get_context("spawn").Pool(workers, units.init_worker, (plain,))
+        else:
+            pool = None
+            units.init_worker(plain)  # one world in this process for every unit
         try:
             for kind in KINDS:
                 config_yaml = dataset_config(plain, kind)
