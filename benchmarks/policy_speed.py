@@ -8,6 +8,7 @@ import time
 import torch
 from tensordict.nn import TensorDictModule
 
+from benchmarks.timing import median_us
 from pipeline.data.normalisation import RangeNormaliser
 from pipeline.models.cmvae import CMVAE
 from pipeline.models.mixture import mixture_moments
@@ -15,17 +16,6 @@ from pipeline.models.policies import PolicyEnsemble, bc_mlp
 from pipeline.models.predictive import PredictivePolicy
 from pipeline.sim.env import DroneRacingEnv
 from pipeline.sim.rollout import fly
-
-
-def _median_us(fn, repeats: int = 200) -> float:
-    for _ in range(10):
-        fn()
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-    return 1e6 * statistics.median(times)
 
 
 def naive_head(head: PolicyEnsemble, z: torch.Tensor, members: int):
@@ -57,26 +47,26 @@ def latency(plain: dict) -> dict[str, float]:
         pixels = torch.randint(0, 255, (3, 64, 64), dtype=torch.uint8)
         out = {}
         with torch.no_grad():
-            out["latency_bc_us"] = _median_us(
+            out["latency_bc_us"] = median_us(
                 lambda: PredictivePolicy(encoder, bc, 1, 1, norm)(pixels)
             )
             policies = {n: PredictivePolicy(encoder, ensemble, n, 5, norm) for n in (1, 3, 5, 32)}
             for n, policy in policies.items():
-                out[f"latency_bce_ui{n}_us"] = _median_us(lambda p=policy: p(pixels))
+                out[f"latency_bce_ui{n}_us"] = median_us(lambda p=policy: p(pixels))
             unscented = PredictivePolicy(encoder, ensemble, 1, 5, norm, propagation="unscented")
-            out["latency_unscented_us"] = _median_us(lambda: unscented(pixels))
+            out["latency_unscented_us"] = median_us(lambda: unscented(pixels))
             mode = PredictivePolicy(encoder, ensemble, 5, 5, norm, action="mode")
-            out["latency_bce_ui5_mode_us"] = _median_us(lambda: mode(pixels))
+            out["latency_bce_ui5_mode_us"] = median_us(lambda: mode(pixels))
             x = pixels.permute(1, 2, 0).unsqueeze(0).float() / 127.5 - 1
             mu, logvar = encoder.encode(x.permute(0, 3, 1, 2))
             z = policies[5].latent_samples(mu, logvar)[:, 0]  # (5, d)
-            out["encoder_us"] = _median_us(lambda: encoder.encode(x.permute(0, 3, 1, 2)))
-            out["head_batched_ui5_us"] = _median_us(
+            out["encoder_us"] = median_us(lambda: encoder.encode(x.permute(0, 3, 1, 2)))
+            out["head_batched_ui5_us"] = median_us(
                 lambda: mixture_moments(
                     *(t.reshape(5, 5, 1, 4).transpose(0, 1) for t in ensemble(z, 5))
                 )
             )
-            out["head_naive_loop_ui5_us"] = _median_us(lambda: naive_head(ensemble, z, 5), 100)
+            out["head_naive_loop_ui5_us"] = median_us(lambda: naive_head(ensemble, z, 5), 100)
             out["latency_naive_ui5_us"] = out["encoder_us"] + out["head_naive_loop_ui5_us"]
         out["ui5_vs_ui1"] = out["latency_bce_ui5_us"] / out["latency_bce_ui1_us"]
         out["head_naive_vs_batched_ui5"] = (

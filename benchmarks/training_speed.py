@@ -11,6 +11,7 @@ import lightning as L
 import torch
 from torch.utils.data import DataLoader, TensorDataset
 
+from benchmarks.timing import median_ms
 from pipeline.models.cmvae import CMVAE
 from pipeline.models.policies import PolicyEnsemble, bc_mlp, gaussian_nll
 from pipeline.models.vae_module import CMVAEModule
@@ -89,17 +90,6 @@ def vae(vae_cfg: dict, gate_ranges: dict, repeats: int = 3) -> dict[str, float]:
     return out
 
 
-def _median_ms(fn, repeats: int = 50) -> float:
-    for _ in range(5):
-        fn()
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-    return 1000 * statistics.median(times)
-
-
 def ensemble(members: int = 5, batch: int = 64) -> dict[str, float]:
     torch.manual_seed(0)
     z, target = torch.randn(batch, 10), torch.randn(batch, 4)
@@ -136,8 +126,8 @@ def ensemble(members: int = 5, batch: int = 64) -> dict[str, float]:
     def latents_cached():
         return mu + torch.randn_like(mu) * (0.5 * logvar).exp()
 
-    v, loop = _median_ms(step_vectorised), _median_ms(step_loop)
-    enc, cached = _median_ms(latents_encoded, 20), _median_ms(latents_cached)
+    v, loop = median_ms(step_vectorised), median_ms(step_loop)
+    enc, cached = median_ms(latents_encoded, 20), median_ms(latents_cached)
     return {
         "ensemble_step_vectorised_ms": v,
         "ensemble_step_loop_ms": loop,

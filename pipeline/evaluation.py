@@ -21,12 +21,13 @@ import torch
 from scipy import stats
 
 from pipeline.data.normalisation import RangeNormaliser
-from pipeline.models.cmvae import CMVAE
 from pipeline.models.predictive import STD_KEYS, ModelSpec, PredictivePolicy, as_tensordict_policy
 from pipeline.plotting import plt, save
 from pipeline.seeding import derive_seed
 from pipeline.sim.env import DroneRacingEnv, expert_policy
 from pipeline.sim.rollout import fly
+from pipeline.train_ensemble import build_head
+from pipeline.train_vae import cmvae_from_payload
 
 EXPERT = "expert"
 
@@ -73,15 +74,10 @@ def init_worker(
     plain: dict, encoder_payload: dict | None, heads: dict[str, dict], specs: dict[str, ModelSpec]
 ) -> None:
     torch.set_num_threads(1)
-    from pipeline.train_ensemble import build_head
-
     _WORKER["env"] = DroneRacingEnv(plain)
-    _WORKER["specs"] = specs
     policies: dict[str, Any] = {EXPERT: expert_policy()}
     if encoder_payload is not None:
-        vae = encoder_payload["vae"]
-        encoder = CMVAE(vae["latent_dim"], vae["decoder"], vae["gate_head"])
-        encoder.load_state_dict(encoder_payload["state_dict"])
+        encoder = cmvae_from_payload(encoder_payload)
         norm = RangeNormaliser.from_cfg(plain["normalisation"]["commands"])
         nets = {kind: build_head(payload) for kind, payload in heads.items()}
         test_time = plain["policy"]

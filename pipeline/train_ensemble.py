@@ -194,8 +194,11 @@ def train_policy(cfg, kind, key, policy, tensors, split, lineage, norm: RangeNor
             default_root_dir=str(ckpt_dir),
         )
         trainer.fit(module, train, val, ckpt_path=resume)
+        module = module.cpu()
         if best.best_model_path:
-            module = PolicyModule.load_from_checkpoint(best.best_model_path, weights_only=True)
+            module = PolicyModule.load_from_checkpoint(
+                best.best_model_path, map_location="cpu", weights_only=True
+            )
         save_weights(
             {
                 "kind": kind,

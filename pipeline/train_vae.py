@@ -144,11 +144,11 @@ def main(overrides: list[str]) -> str:
             default_root_dir=str(ckpt_dir),
         )
         trainer.fit(module, datamodule=data, ckpt_path=resume)
-        best_module = (
-            CMVAEModule.load_from_checkpoint(best.best_model_path, weights_only=True)
-            if best.best_model_path
-            else module
-        )
+        best_module = module.cpu()
+        if best.best_model_path:
+            best_module = CMVAEModule.load_from_checkpoint(
+                best.best_model_path, map_location="cpu", weights_only=True
+            )
         save_weights(
             {
                 "kind": "cmvae",
@@ -205,11 +205,15 @@ def log_figures(model: CMVAE, data: InMemoryDataModule, gate_norm) -> None:
 def load_cmvae(cfg: DictConfig, vae_run_id: str | None = None) -> tuple[CMVAE, str]:
     """The trained CM-VAE of the latest finished train-vae run (or `vae_run_id`), in eval mode."""
     run = find_run(cfg, "train-vae", vae_run_id, "make train-vae")
-    payload = load_weights(run.info.run_id, WEIGHTS_NAME)
+    return cmvae_from_payload(load_weights(run.info.run_id, WEIGHTS_NAME)), run.info.run_id
+
+
+def cmvae_from_payload(payload: dict) -> CMVAE:
+    """The CM-VAE of a saved weights payload, in eval mode."""
     vae = payload["vae"]
     model = CMVAE(vae["latent_dim"], vae["decoder"], vae["gate_head"])
     model.load_state_dict(payload["state_dict"])
-    return model.eval(), run.info.run_id
+    return model.eval()
 
 
 if __name__ == "__main__":

@@ -8,3 +8,10 @@ collect:
     shard_size: 1000
   policy:
     images: 17000
+vae:                     # the reference's training settings (Bonatti et al.)
+  epochs: 50
+  batch_size: 32
+  lr: 0.0001
+policy:
+  epochs: 100
+  bc_epochs: 100
