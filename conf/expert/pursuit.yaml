@@ -11,3 +11,4 @@ cross_track_gain: 2.0    # horizontal velocity correction per metre off the line
 response_lag_s: 0.25     # position prediction that makes up for the velocity loop's lag
 lateral_accel: 2.5       # m/s^2: slow down in bends so the PID velocity loop can follow
 brake_accel: 3.0         # m/s^2
+myopic: false            # true: the lookahead stops at the next gate (labels depend on the visible gate only)

@@ -29,6 +29,7 @@ class ExpertConfig:
     response_lag_s: float
     lateral_accel: float
     brake_accel: float
+    myopic: bool
 
 
 def racing_line(track: Track, tangent_scale: float, step: float) -> np.ndarray:
@@ -87,6 +88,14 @@ class ExpertPilot:
         self.line = racing_line(track, cfg.tangent_scale, cfg.path_step)
         self.speed = speed_profile(self.line, cfg.speed, cfg.lateral_accel, cfg.brake_accel)
         self.index = int(np.argmin(np.linalg.norm(self.line - position, axis=1)))
+        self.gate_points = np.sort(
+            [int(np.argmin(np.linalg.norm(self.line - g.centre, axis=1))) for g in track.gates]
+        )
+
+    def steps_to_next_gate(self) -> int:
+        """Line points from the progress index to the next gate centre ahead of it."""
+        ahead = (self.gate_points - self.index) % len(self.line)
+        return int(ahead[ahead > 0].min()) if (ahead > 0).any() else len(self.line)
 
     def _advance(self, position: np.ndarray) -> None:
         """Move the progress index to the nearest line point in a window ahead of it."""
@@ -107,6 +116,8 @@ class ExpertPilot:
         self._advance(predicted)
         speed = float(self.speed[self.index])
         lookahead = int(round(max(cfg.min_lookahead, speed * cfg.lookahead_s) / cfg.path_step))
+        if cfg.myopic:  # never look past the next gate: labels depend on what the camera sees
+            lookahead = max(min(lookahead, self.steps_to_next_gate()), 1)
         here = self.line[self.index]
         tangent = self.line[(self.index + max(lookahead // 4, 1)) % n] - here
         tangent /= max(float(np.linalg.norm(tangent)), 1e-9)
