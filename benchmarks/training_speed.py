@@ -94,9 +94,9 @@ def ensemble(members: int = 5, batch: int = 64) -> dict[str, float]:
     torch.manual_seed(0)
     z, target = torch.randn(batch, 10), torch.randn(batch, 4)
     vectorised = PolicyEnsemble(members, 10, [256, 16], 4, 1e-4)
-    opt = torch.optim.Adam(vectorised.parameters(), 1e-3, fused=True)  # as PolicyModule trains
+    opt = torch.optim.Adam(vectorised.parameters(), 1e-3)  # as PolicyModule trains
     separate = [bc_mlp(10, [256, 16], 8) for _ in range(members)]
-    opts = [torch.optim.Adam(m.parameters(), 1e-3, fused=True) for m in separate]
+    opts = [torch.optim.Adam(m.parameters(), 1e-3) for m in separate]
 
     def step_vectorised():
         mean, var = vectorised(z)

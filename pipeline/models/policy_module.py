@@ -85,4 +85,4 @@ class PolicyModule(L.LightningModule):
         self.log_dict(metrics, on_epoch=True, batch_size=len(z))
 
     def configure_optimizers(self):
-        return torch.optim.Adam(self.parameters(), lr=self.lr, fused=True)
+        return torch.optim.Adam(self.parameters(), lr=self.lr)
