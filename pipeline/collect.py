@@ -132,18 +132,24 @@ def main(overrides: list[str]) -> dict[str, Path]:
     workers = plain["collect"]["workers"]
     image_size = (plain["sim"]["camera"]["height"], plain["sim"]["camera"]["width"])
     paths = {kind: out_dir / f"{kind}.h5" for kind in KINDS}
+    configs = {kind: dataset_config(plain, kind) for kind in KINDS}
+    todo = {
+        kind
+        for kind in KINDS
+        if cfg.force or not reusable(paths[kind], kind, config_hash(configs[kind]))
+    }
     with tracking.stage_run(cfg, "collect"):
-        if workers > 1:
+        pool = None
+        if todo and workers > 1:
             pool = multiprocessing.get_context("spawn").Pool(workers, units.init_worker, (plain,))
-        else:
-            pool = None
+        elif todo:
             units.init_worker(plain)  # one world in this process for every unit
         try:
             for kind in KINDS:
-                config_yaml = dataset_config(plain, kind)
+                config_yaml = configs[kind]
                 wanted = config_hash(config_yaml)
                 path = paths[kind]
-                if not cfg.force and reusable(path, kind, wanted):
+                if kind not in todo:
                     print(f"{kind}: reusing {path} (same config; force=true to recollect)")
                     mlflow.log_metric(f"{kind}_reused", 1)
                 else:

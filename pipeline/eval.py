@@ -22,6 +22,7 @@ from pipeline import cli, evaluation, tracking
 from pipeline.config import ConfigError, as_dict, load_config
 from pipeline.models.predictive import ACTIONS, PROPAGATIONS, ModelSpec, paper_models
 from pipeline.models.store import find_run, load_weights
+from pipeline.sim.factory import build_track
 from pipeline.sim.plots import plot_flights
 from pipeline.sim.track import validate_noise
 from pipeline.train_ensemble import load_policy_payloads
@@ -177,8 +178,6 @@ def log_children(cfg, parent_id: str, summary, models, levels, specs: dict[str, 
 
 def plot_trajectories(cfg, results, models, levels, path: Path) -> Path:
     """Each model's flight on the first track (first trial) of every level, top-down."""
-    from pipeline.sim.factory import build_track
-
     panels = []
     for level, (rn, hn) in enumerate(levels):
         first = [

@@ -29,6 +29,7 @@ from pipeline.config import (
     require_positive,
 )
 from pipeline.data.datamodule import InMemoryDataModule
+from pipeline.data.dataset import images_to_tensor
 from pipeline.data.schema import config_hash, content_hash, require_dataset
 from pipeline.models import plots
 from pipeline.models.cmvae import CMVAE
@@ -170,8 +171,6 @@ def log_figures(model: CMVAE, data: InMemoryDataModule, gate_norm) -> None:
         data.data["images"][data.val_idx[:512]],
         data.data["gate_pose"][data.val_idx[:512]],
     )
-    from pipeline.data.dataset import images_to_tensor
-
     x = images_to_tensor(images)
     mu, _ = model.encode(x)
     recon = model.decoder(mu)
