@@ -1,4 +1,8 @@
-"""`make collect`: perception and policy datasets into datasets/<scale>/{perception,policy}.h5.
+"""`make collect`: the datasets of a scale into datasets/<scale>/.
+
+perception.h5 (images around gates, for the CM-VAE), policy.h5 (perturbed expert flights, for
+the policies) and one labelled held-out set per noise level of collect.heldout.levels
+(heldout-<rn>-<hn>.h5, policy schema, for `pipeline.uncertainty`).
 
 Usage: python -m pipeline.collect [scale=smoke] [collect.seed=3] [collect.workers=2] [force=true]
 """
@@ -8,6 +12,7 @@ from __future__ import annotations
 import multiprocessing
 import tempfile
 import time
+from dataclasses import dataclass
 from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 from typing import Any
@@ -26,12 +31,28 @@ from pipeline.data.schema import (
     DatasetWriter,
     config_hash,
     content_hash,
+    heldout_name,
     open_dataset,
 )
 from pipeline.sim.factory import build_expert, build_track
 from pipeline.sim.world import SimConfig
 
 KINDS = ("perception", "policy")
+
+
+@dataclass(frozen=True)
+class Target:
+    """One dataset file of the stage: its name (file stem), schema kind and content config."""
+
+    name: str
+    kind: str
+    config_yaml: str
+    episodes: units.EpisodeSet | None = None  # expert episodes to fly (policy-kind files)
+    images: int = 0
+
+
+def heldout_levels(plain: dict[str, Any]) -> list[tuple[float, float]]:
+    return [(float(rn), float(hn)) for rn, hn in plain["collect"]["heldout"]["levels"]]
 
 
 def validate(cfg: DictConfig) -> None:
@@ -43,8 +64,18 @@ def validate(cfg: DictConfig) -> None:
         build_expert(plain)
         for kind in KINDS:
             build_track(plain, spec[kind]["radius_noise"], spec[kind]["height_noise"], seed=0)
+        for level in spec["heldout"]["levels"]:
+            if not (isinstance(level, list) and len(level) == 2):
+                raise ValueError(
+                    f"collect.heldout.levels holds [radius_noise, height_noise] pairs, got {level!r}"
+                )
+            build_track(plain, *level, seed=0)
     except (ValueError, TypeError) as error:
         raise ConfigError(str(error)) from None
+    if spec["heldout"]["images"] < 1:
+        raise ConfigError(
+            f"collect.heldout.images must be at least 1, got {spec['heldout']['images']}"
+        )
     if spec["workers"] < 1:
         raise ConfigError(f"collect.workers must be at least 1, got {spec['workers']}")
     for kind in KINDS:
@@ -58,16 +89,46 @@ def validate(cfg: DictConfig) -> None:
         raise ConfigError("collect.policy.laps must be at least 1")
 
 
-def dataset_config(plain: dict[str, Any], kind: str) -> str:
-    """The part of the config that determines a dataset's content, as YAML (hashed for reuse)."""
-    relevant = {
-        "seed": plain["collect"]["seed"],
-        "sim": plain["sim"],
-        "track": plain["track"],
-        kind: plain["collect"][kind],
-    }
-    if kind == "policy":
-        relevant["expert"] = plain["expert"]
+def targets(plain: dict[str, Any]) -> list[Target]:
+    """Every file of the stage with the part of the config that determines its content.
+
+    The config is YAML and is hashed for reuse: a file is rebuilt only when its part changes.
+    """
+    spec = plain["collect"]
+    common = {"seed": spec["seed"], "sim": plain["sim"], "track": plain["track"]}
+    out = [
+        Target("perception", "perception", _yaml({**common, "perception": spec["perception"]})),
+        Target(
+            "policy",
+            "policy",
+            _yaml({**common, "policy": spec["policy"], "expert": plain["expert"]}),
+            units.EpisodeSet(
+                "policy", spec["policy"]["radius_noise"], spec["policy"]["height_noise"]
+            ),
+            spec["policy"]["images"],
+        ),
+    ]
+    for rn, hn in heldout_levels(plain):
+        name = heldout_name(rn, hn)
+        relevant = {
+            **common,
+            "policy": spec["policy"],  # laps and perturbation are the policy set's
+            "expert": plain["expert"],
+            "heldout": {"images": spec["heldout"]["images"], "level": [rn, hn]},
+        }
+        out.append(
+            Target(
+                name,
+                "policy",
+                _yaml(relevant),
+                units.EpisodeSet(name, rn, hn),
+                spec["heldout"]["images"],
+            )
+        )
+    return out
+
+
+def _yaml(relevant: dict[str, Any]) -> str:
     return yaml.safe_dump(relevant, sort_keys=True)
 
 
@@ -86,20 +147,21 @@ def collect_perception(plain: dict, writer: DatasetWriter, pool) -> None:
             bar.update(len(arrays["images"]))
 
 
-def collect_policy(plain: dict, writer: DatasetWriter, pool) -> dict[str, float]:
+def collect_episodes(
+    plain: dict, writer: DatasetWriter, pool, target: Target
+) -> dict[str, float]:
     """Expert episodes in order until the target count; the last episode is cut to fit."""
-    target = plain["collect"]["policy"]["images"]
     batch = 2 * plain["collect"]["workers"]
     episode, passed, total, finished, episodes = 0, 0, 0, 0, 0
-    with tqdm(total=target, unit="img", desc="policy") as bar:
-        while writer.count < target:
-            indices = range(episode, episode + batch)
+    with tqdm(total=target.images, unit="img", desc=target.name) as bar:
+        while writer.count < target.images:
+            tasks = [(target.episodes, i) for i in range(episode, episode + batch)]
             episode += batch
-            for result in map_units(units.policy_episode, indices, pool):
-                if writer.count >= target:
+            for result in map_units(units.policy_episode, tasks, pool):
+                if writer.count >= target.images:
                     break
                 arrays = result["arrays"]
-                keep = min(len(arrays["images"]), target - writer.count)
+                keep = min(len(arrays["images"]), target.images - writer.count)
                 writer.append({k: v[:keep] for k, v in arrays.items()})
                 bar.update(keep)
                 episodes += 1
@@ -107,11 +169,11 @@ def collect_policy(plain: dict, writer: DatasetWriter, pool) -> dict[str, float]
                 total += result["gates_total"]
                 finished += result["ending"] == "finished"
     return {
-        "policy_episodes": episodes,
-        "expert_gates_passed": passed,
-        "expert_gates_total": total,
-        "expert_pass_fraction": passed / max(total, 1),
-        "expert_finished_episodes": finished,
+        f"{target.name}_episodes": episodes,
+        f"{target.name}_expert_gates_passed": passed,
+        f"{target.name}_expert_gates_total": total,
+        f"{target.name}_expert_pass_fraction": passed / max(total, 1),
+        f"{target.name}_expert_finished_episodes": finished,
     }
 
 
@@ -124,20 +186,20 @@ def reusable(path: Path, kind: str, wanted_hash: str) -> bool:
 
 
 def main(overrides: list[str]) -> dict[str, Path]:
-    """Collect the perception and policy datasets of a scale."""
+    """Collect every dataset of a scale; returns name -> path."""
     cfg = load_config(overrides)
     validate(cfg)
     out_dir = ensure_writable_dir(project_path(cfg.paths.datasets))
     plain = as_dict(cfg)
     workers = plain["collect"]["workers"]
     image_size = (plain["sim"]["camera"]["height"], plain["sim"]["camera"]["width"])
-    paths = {kind: out_dir / f"{kind}.h5" for kind in KINDS}
-    configs = {kind: dataset_config(plain, kind) for kind in KINDS}
-    todo = {
-        kind
-        for kind in KINDS
-        if cfg.force or not reusable(paths[kind], kind, config_hash(configs[kind]))
-    }
+    files = targets(plain)
+    paths = {t.name: out_dir / f"{t.name}.h5" for t in files}
+    todo = [
+        t
+        for t in files
+        if cfg.force or not reusable(paths[t.name], t.kind, config_hash(t.config_yaml))
+    ]
     with tracking.stage_run(cfg, "collect"):
         pool = None
         if todo and workers > 1:
@@ -145,34 +207,32 @@ def main(overrides: list[str]) -> dict[str, Path]:
         elif todo:
             units.init_worker(plain)  # one world in this process for every unit
         try:
-            for kind in KINDS:
-                config_yaml = configs[kind]
-                wanted = config_hash(config_yaml)
-                path = paths[kind]
-                if kind not in todo:
-                    print(f"{kind}: reusing {path} (same config; force=true to recollect)")
-                    mlflow.log_metric(f"{kind}_reused", 1)
+            for target in files:
+                path = paths[target.name]
+                if target not in todo:
+                    print(f"{target.name}: reusing {path} (same config; force=true to recollect)")
+                    mlflow.log_metric(f"{target.name}_reused", 1)
                 else:
                     attrs = {
                         "seed": plain["collect"]["seed"],
-                        "config": config_yaml,
-                        "config_hash": wanted,
+                        "config": target.config_yaml,
+                        "config_hash": config_hash(target.config_yaml),
                     }
                     start = time.perf_counter()
-                    with DatasetWriter(path, kind, image_size, attrs) as writer:
-                        if kind == "perception":
+                    with DatasetWriter(path, target.kind, image_size, attrs) as writer:
+                        if target.kind == "perception":
                             collect_perception(plain, writer, pool)
                         else:
-                            mlflow.log_metrics(collect_policy(plain, writer, pool))
+                            mlflow.log_metrics(collect_episodes(plain, writer, pool, target))
                     seconds = time.perf_counter() - start
                     mlflow.log_metrics(
                         {
-                            f"{kind}_seconds": seconds,
-                            f"{kind}_frames_per_s": writer.count / seconds,
-                            f"{kind}_reused": 0,
+                            f"{target.name}_seconds": seconds,
+                            f"{target.name}_frames_per_s": writer.count / seconds,
+                            f"{target.name}_reused": 0,
                         }
                     )
-                log_dataset(path, kind)
+                log_dataset(path, target.name, target.kind)
         finally:
             if pool is not None:
                 pool.terminate()
@@ -180,16 +240,16 @@ def main(overrides: list[str]) -> dict[str, Path]:
     return paths
 
 
-def log_dataset(path: Path, kind: str) -> None:
+def log_dataset(path: Path, name: str, kind: str) -> None:
     with open_dataset(path, kind) as file:
         count = len(file["images"])
         sample = file["images"][: min(64, count)]
-    mlflow.log_metric(f"{kind}_images", count)
-    mlflow.log_param(f"{kind}_content_hash", content_hash(path))
-    mlflow.log_param(f"{kind}_path", str(path))
+    mlflow.log_metric(f"{name}_images", count)
+    mlflow.log_param(f"{name}_content_hash", content_hash(path))
+    mlflow.log_param(f"{name}_path", str(path))
     with tempfile.TemporaryDirectory() as tmp:
-        mlflow.log_artifact(str(image_grid(sample, Path(tmp) / f"{kind}_samples.png")))
-    print(f"{kind}: {count} images in {path}")
+        mlflow.log_artifact(str(image_grid(sample, Path(tmp) / f"{name}_samples.png")))
+    print(f"{name}: {count} images in {path}")
 
 
 if __name__ == "__main__":

@@ -9,6 +9,7 @@ import mlflow
 import numpy as np
 import pytest
 import torch
+import yaml
 from torch.utils.data import DataLoader
 
 from pipeline import collect
@@ -28,6 +29,22 @@ def test_files_and_counts(smoke_data):
         labels, executed = file["commands"][:], file["executed"][:]
         assert np.abs(labels - executed).max() > 0.1  # perturbation was applied
         assert len(np.unique(file["episode"][:])) >= 1
+
+
+def test_heldout_sets_fly_the_noisy_levels(smoke_data):
+    """One labelled policy-schema file per level of collect.heldout, on tracks of that noise."""
+    cfg = load_config(["scale=smoke"])
+    policy_tracks = {}
+    for rn, hn in cfg.collect.heldout.levels:
+        path = smoke_data["paths"][f"heldout-{rn:g}-{hn:g}"]
+        with open_dataset(path, "policy", (64, 64)) as file:
+            assert len(file["images"]) == cfg.collect.heldout.images
+            assert yaml.safe_load(file.attrs["config"])["heldout"]["level"] == [rn, hn]
+            policy_tracks[(rn, hn)] = file["images"][:50]
+    with open_dataset(smoke_data["paths"]["policy"], "policy") as file:
+        nominal = file["images"][:50]
+    first, second = policy_tracks.values()
+    assert not np.array_equal(first, nominal) and not np.array_equal(first, second)
 
 
 def test_perception_labels_are_in_view_and_in_range(smoke_data):
@@ -52,7 +69,8 @@ def test_mlflow_run(smoke_data):
     assert run.data.params["collect.perception.images"] == "300"
     assert run.data.metrics["policy_images"] == 300
     assert run.data.metrics["perception_frames_per_s"] > 0
-    assert run.data.metrics["expert_gates_passed"] > 0
+    assert run.data.metrics["policy_expert_gates_passed"] > 0
+    assert run.data.metrics["heldout-1.5-2.5_images"] == 100
     assert run.data.params["policy_content_hash"] == content_hash(smoke_data["paths"]["policy"])
     artifacts = {a.path for a in mlflow.MlflowClient().list_artifacts(run.info.run_id)}
     assert {"perception_samples.png", "policy_samples.png"} <= artifacts
@@ -61,8 +79,9 @@ def test_mlflow_run(smoke_data):
 def test_same_seed_same_bytes_whatever_the_workers(smoke_data, tmp_path, mlflow_store):
     """A second collection in one process gives identical data; a changed seed does not."""
     again = collect.main(["scale=smoke", f"paths.datasets={tmp_path / 'a'}", "collect.workers=1"])
-    for kind in ("perception", "policy"):
-        assert content_hash(again[kind]) == content_hash(smoke_data["paths"][kind])
+    assert set(again) == set(smoke_data["paths"])  # perception, policy and the held-out sets
+    for name, path in again.items():
+        assert content_hash(path) == content_hash(smoke_data["paths"][name])
     other = collect.main(
         [
             "scale=smoke",
@@ -115,6 +134,9 @@ def test_existing_dataset_is_reused(smoke_data, tmp_path, mlflow_store):
         ("track.num_gates=0", "at least 2 gates"),
         ("collect.nonsense=3", "bad config override"),
         ("collect.perception.images=0", "at least 1"),
+        ("collect.heldout.images=0", "at least 1"),
+        ("collect.heldout.levels=[[1.0]]", "pairs"),
+        ("collect.heldout.levels=[[-1.0,2.0]]", "non-negative"),
         ("paths.datasets=/proc/forbidden", "not writable"),
     ],
 )

@@ -9,6 +9,8 @@ collect:
   policy:
     images: 300
     laps: 1
+  heldout:
+    images: 100
 fly:
   tracks: 1
 track:

@@ -133,19 +133,37 @@ class Perturbation:
         return self.value if self.on else np.zeros_like(self.value)
 
 
-def policy_episode(index: int) -> dict[str, Any]:
+@dataclass(frozen=True)
+class EpisodeSet:
+    """A set of expert episodes: its seed stream and the noise of the tracks it flies on.
+
+    The policy set is ("policy", collect.policy noise); each labelled held-out set is
+    (heldout name, its level). Every set perturbs the executed command the same way.
+    """
+
+    stream: str
+    radius_noise: float
+    height_noise: float
+
+
+def policy_episode(task: tuple[EpisodeSet, int]) -> dict[str, Any]:
     """One expert flight on a fresh noisy track, with perturbed executed commands.
 
     Each frame is labelled with what the expert would command in that state; the command
     actually flown adds the perturbation, so the data covers off-nominal states too.
     """
+    episodes, index = task
     cfg, world, expert = _WORKER["cfg"], _world(), _WORKER["expert"]
     spec = cfg["collect"]["policy"]
     seed = cfg["collect"]["seed"]
+    stream = episodes.stream
     track = build_track(
-        cfg, spec["radius_noise"], spec["height_noise"], derive_seed(seed, "policy-track", index)
+        cfg,
+        episodes.radius_noise,
+        episodes.height_noise,
+        derive_seed(seed, f"{stream}-track", index),
     )
-    state = world.reset(track, laps=spec["laps"], seed=derive_seed(seed, "policy-world", index))
+    state = world.reset(track, laps=spec["laps"], seed=derive_seed(seed, f"{stream}-world", index))
     expert.reset(track, state.position)
     noise = spec["perturbation"]
     perturbation = Perturbation(
@@ -154,7 +172,7 @@ def policy_episode(index: int) -> dict[str, Any]:
         on_fraction=noise["on_fraction"],
         burst_s=noise["burst_s"],
         dt=1.0 / cfg["sim"]["policy_hz"],
-        rng=rng_for(seed, "policy-noise", index),
+        rng=rng_for(seed, f"{stream}-noise", index),
     )
     columns: dict[str, list] = {
         k: [] for k in ("images", "gate_pose", "commands", "executed", "state")

@@ -4,7 +4,8 @@ Two kinds share one layout. Every file has `images` uint8 (N, H, W, 3), `gate_po
 (N, 4) in metres and radians (r, theta, psi, phi; see `pipeline.sim.geometry`) and `episode`
 int32 (N,). Policy files add `commands` float32 (N, 4) (the expert's label, heading frame),
 `executed` float32 (N, 4) (what was flown, perturbation included), `state` float32 (N, 12)
-and `step` int32 (N,). Attributes: schema_version, kind, seed, config (YAML), config_hash,
+and `step` int32 (N,). The labelled held-out sets on noisy tracks (`heldout_name`) are
+policy-kind files. Attributes: schema_version, kind, seed, config (YAML), config_hash,
 image_size.
 """
 
@@ -156,9 +157,19 @@ def open_dataset(path: Path | str, kind: str | None = None, image_size=None) -> 
     return file
 
 
-def require_dataset(directory: Path, kind: str, image_size, scale: str) -> Path:
-    """Path of a stage input, checked to be a dataset of this schema; else says what to run."""
-    path = Path(directory) / f"{kind}.h5"
+def heldout_name(radius_noise: float, height_noise: float) -> str:
+    """File stem of the labelled held-out policy-kind set at one noise level."""
+    return f"heldout-{radius_noise:g}-{height_noise:g}"
+
+
+def require_dataset(
+    directory: Path, kind: str, image_size, scale: str, name: str | None = None
+) -> Path:
+    """Path of a stage input, checked to be a dataset of this schema; else says what to run.
+
+    `name` is the file stem; it defaults to the kind (perception.h5, policy.h5).
+    """
+    path = Path(directory) / f"{name or kind}.h5"
     if not path.exists():
         raise StageInputError(f"no {kind} dataset at {path}; run `make collect SCALE={scale}`")
     open_dataset(path, kind, image_size).close()
