@@ -12,8 +12,8 @@ from __future__ import annotations
 import multiprocessing
 import tempfile
 import time
-from dataclasses import dataclass
 from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -67,7 +67,8 @@ def validate(cfg: DictConfig) -> None:
         for level in spec["heldout"]["levels"]:
             if not (isinstance(level, list) and len(level) == 2):
                 raise ValueError(
-                    f"collect.heldout.levels holds [radius_noise, height_noise] pairs, got {level!r}"
+                    "collect.heldout.levels holds [radius_noise, height_noise] pairs, "
+                    f"got {level!r}"
                 )
             build_track(plain, *level, seed=0)
     except (ValueError, TypeError) as error:
@@ -147,9 +148,7 @@ def collect_perception(plain: dict, writer: DatasetWriter, pool) -> None:
             bar.update(len(arrays["images"]))
 
 
-def collect_episodes(
-    plain: dict, writer: DatasetWriter, pool, target: Target
-) -> dict[str, float]:
+def collect_episodes(plain: dict, writer: DatasetWriter, pool, target: Target) -> dict[str, float]:
     """Expert episodes in order until the target count; the last episode is cut to fit."""
     batch = 2 * plain["collect"]["workers"]
     episode, passed, total, finished, episodes = 0, 0, 0, 0, 0
