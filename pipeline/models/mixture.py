@@ -81,9 +81,7 @@ def densest_mode(
     """
     mu = means.flatten(0, 1)  # (C, ..., K)
     var = variances.flatten(0, 1).clamp_min(1e-12)
-    c = mu.shape[0]
-    log_w = torch.full((c,), -math.log(c), dtype=mu.dtype) if weights is None else weights.log()
-    log_w = log_w.reshape((c,) + (1,) * (mu.dim() - 1))
+    log_w = _log_weights(mu.shape[0], weights, mu)
 
     def log_components(x: torch.Tensor) -> torch.Tensor:  # x (..., K) -> (C, ..., K)
         return log_w - 0.5 * (var.log() + (x - mu).pow(2) / var)
@@ -101,11 +99,80 @@ def densest_mode(
     return x
 
 
-def mixture_nll(means: torch.Tensor, variances: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+def component_weights(point_weights: torch.Tensor | None, members: int) -> torch.Tensor | None:
+    """(N*M,) weights of the flattened components from (N,) latent-point weights, or None.
+
+    Negative sigma-point weights (possible when alpha^2 (d + kappa) < d) are clipped: a
+    mixture density needs non-negative weights.
+    """
+    if point_weights is None:
+        return None
+    point = point_weights.clamp_min(0)
+    return (point / point.sum()).repeat_interleave(members) / members
+
+
+def _log_weights(count: int, weights: torch.Tensor | None, like: torch.Tensor) -> torch.Tensor:
+    """(C, 1, ..., 1) log component weights broadcastable against (C, ..., K)."""
+    if weights is None:
+        log_w = torch.full((count,), -math.log(count), dtype=like.dtype)
+    else:
+        log_w = weights.to(like).log()
+    return log_w.reshape((count,) + (1,) * (like.dim() - 1))
+
+
+def mixture_nll(
+    means: torch.Tensor,
+    variances: torch.Tensor,
+    target: torch.Tensor,
+    weights: torch.Tensor | None = None,
+) -> torch.Tensor:
     """Exact negative log-likelihood of `target` (..., K) per component k: logsumexp over N*M."""
     flat_means = means.flatten(0, 1)
     flat_vars = variances.flatten(0, 1)
     log_prob = -0.5 * (
         math.log(2 * math.pi) + flat_vars.log() + (target - flat_means).pow(2) / flat_vars
     )
-    return -(torch.logsumexp(log_prob, dim=0) - math.log(flat_means.shape[0]))
+    return -torch.logsumexp(log_prob + _log_weights(len(flat_means), weights, flat_means), dim=0)
+
+
+def mixture_cdf(
+    means: torch.Tensor,
+    variances: torch.Tensor,
+    target: torch.Tensor,
+    weights: torch.Tensor | None = None,
+) -> torch.Tensor:
+    """P(Y <= target) under the mixture, per component: the probability integral transform."""
+    flat_means = means.flatten(0, 1)
+    std = variances.flatten(0, 1).sqrt()
+    w = _log_weights(len(flat_means), weights, flat_means).exp()
+    normal = torch.distributions.Normal(flat_means, std)
+    return (w * normal.cdf(target.expand_as(flat_means))).sum(dim=0)
+
+
+def _abs_moment(m: torch.Tensor, var: torch.Tensor) -> torch.Tensor:
+    """E|X| for X ~ N(m, var)."""
+    std = var.sqrt()
+    u = m / std
+    unit = torch.distributions.Normal(torch.zeros_like(u), torch.ones_like(u))
+    return m * (2 * unit.cdf(u) - 1) + 2 * std * unit.log_prob(u).exp()
+
+
+def mixture_crps(
+    means: torch.Tensor,
+    variances: torch.Tensor,
+    target: torch.Tensor,
+    weights: torch.Tensor | None = None,
+) -> torch.Tensor:
+    """Closed-form CRPS of a Gaussian mixture, per component: E|X - y| - E|X - X'| / 2.
+
+    Both expectations are sums of E|N(m, v)| over components (and pairs of components);
+    the pairwise term costs C^2 per value, so callers chunk large batches.
+    """
+    flat_means = means.flatten(0, 1)  # (C, ..., K)
+    flat_vars = variances.flatten(0, 1)
+    w = _log_weights(len(flat_means), weights, flat_means).exp()
+    to_target = (w * _abs_moment(target - flat_means, flat_vars)).sum(dim=0)
+    pair_m = flat_means.unsqueeze(0) - flat_means.unsqueeze(1)
+    pair_v = flat_vars.unsqueeze(0) + flat_vars.unsqueeze(1)
+    between = (w.unsqueeze(0) * w.unsqueeze(1) * _abs_moment(pair_m, pair_v)).sum(dim=(0, 1))
+    return to_target - 0.5 * between

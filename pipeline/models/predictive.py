@@ -22,7 +22,13 @@ from torch import nn
 from pipeline.data.dataset import images_to_tensor
 from pipeline.data.normalisation import RangeNormaliser
 from pipeline.models.cmvae import CMVAE
-from pipeline.models.mixture import Predictive, densest_mode, mixture_moments, sigma_points
+from pipeline.models.mixture import (
+    Predictive,
+    component_weights,
+    densest_mode,
+    mixture_moments,
+    sigma_points,
+)
 from pipeline.models.policies import PolicyEnsemble
 
 STD_KEYS = ("pred_std_total", "pred_std_aleatoric", "pred_std_epistemic", "pred_std_input")
@@ -119,11 +125,7 @@ class PredictivePolicy(nn.Module):
         out = mixture_moments(mean, var, wm, wc)
         command = out.mean
         if self.action == "mode" and bool((var > 0).all()):
-            weights = None
-            if wm is not None:  # sigma-point weights, spread over the members of each point
-                point = wm.clamp_min(0) / wm.clamp_min(0).sum()
-                weights = point.repeat_interleave(mean.shape[1]) / mean.shape[1]
-            command = densest_mode(mean, var, weights)
+            command = densest_mode(mean, var, component_weights(wm, mean.shape[1]))
         if single:
             command = command.squeeze(0)
             out = Predictive(*(t.squeeze(0) for t in vars(out).values()))
