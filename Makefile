@@ -34,8 +34,9 @@ train-vae: setup ## CM-VAE on the perception set -> MLflow run (stage=train-vae)
 train-ensemble: setup ## BC baseline + policy ensemble on the frozen encoder -> MLflow runs
 	$(PY) -m pipeline.train_ensemble scale=$(SCALE) $(ARGS)
 
-eval: setup ## closed-loop flights of every model at every noise level -> Table 1
+eval: setup ## Table 1 (closed-loop flights) and the uncertainty-quality scores
 	$(PY) -m pipeline.eval scale=$(SCALE) $(ARGS)
+	$(PY) -m pipeline.uncertainty scale=$(SCALE) $(ARGS)
 
 sweep: setup ## e.g. make sweep SWEEP="--param samples=1,3,5"
 	$(PY) -m pipeline.sweep $(SWEEP) scale=$(SCALE) $(ARGS)

@@ -10,6 +10,7 @@ defaults:
   - vae: cmvae
   - policy: ensemble
   - eval: paper
+  - uncertainty: quality
   - tracking: mlflow
   - scale: default
   - _self_

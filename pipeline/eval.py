@@ -21,12 +21,9 @@ from omegaconf import DictConfig, OmegaConf
 from pipeline import cli, evaluation, tracking
 from pipeline.config import ConfigError, as_dict, load_config
 from pipeline.models.predictive import ACTIONS, PROPAGATIONS, ModelSpec, paper_models
-from pipeline.models.store import find_run, load_weights
 from pipeline.sim.factory import build_track
 from pipeline.sim.plots import plot_flights
 from pipeline.sim.track import validate_noise
-from pipeline.train_ensemble import load_policy_payloads
-from pipeline.train_vae import WEIGHTS_NAME
 
 
 def model_specs(cfg: DictConfig) -> dict[str, ModelSpec]:
@@ -88,16 +85,7 @@ def main(overrides: list[str], parent_run_id: str | None = None) -> EvalResult:
     plain = as_dict(cfg)
     encoder_payload, heads, lineage = None, {}, {}
     if specs:
-        vae_run = find_run(cfg, "train-vae", cfg.vae_run_id, "make train-vae")
-        encoder_payload = load_weights(vae_run.info.run_id, WEIGHTS_NAME)
-        payloads = load_policy_payloads(
-            cfg, {"bc": cfg.eval.bc_run_id, "ensemble": cfg.eval.ensemble_run_id}
-        )
-        heads = {kind: payload for kind, (_, payload) in payloads.items()}
-        lineage = {
-            "lineage.vae_run_id": vae_run.info.run_id,
-            **{f"lineage.{kind}_run_id": run_id for kind, (run_id, _) in payloads.items()},
-        }
+        encoder_payload, heads, lineage = evaluation.load_trained(cfg)
     models = list(cfg.eval.models)
     levels = [tuple(level) for level in OmegaConf.to_container(cfg.eval.levels)]
     jobs = evaluation.make_jobs(models, levels, cfg.eval.tracks, cfg.eval.trials, cfg.eval.seed)

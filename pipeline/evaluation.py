@@ -18,16 +18,18 @@ from typing import Any
 
 import numpy as np
 import torch
+from omegaconf import DictConfig
 from scipy import stats
 
 from pipeline.data.normalisation import RangeNormaliser
-from pipeline.models.predictive import STD_KEYS, ModelSpec, PredictivePolicy, as_tensordict_policy
+from pipeline.models.predictive import STD_KEYS, ModelSpec, as_tensordict_policy, policy_for
+from pipeline.models.store import find_run, load_weights
 from pipeline.plotting import plt, save
 from pipeline.seeding import derive_seed
 from pipeline.sim.env import DroneRacingEnv, expert_policy
 from pipeline.sim.rollout import fly
-from pipeline.train_ensemble import build_head
-from pipeline.train_vae import cmvae_from_payload
+from pipeline.train_ensemble import build_head, load_policy_payloads
+from pipeline.train_vae import WEIGHTS_NAME, cmvae_from_payload
 
 EXPERT = "expert"
 
@@ -67,6 +69,25 @@ def make_jobs(
     return jobs
 
 
+def load_trained(cfg: DictConfig) -> tuple[dict, dict[str, dict], dict[str, str]]:
+    """(encoder payload, {head kind: payload}, lineage params) of the runs `eval` names.
+
+    Explicit run ids (vae_run_id, eval.bc_run_id, eval.ensemble_run_id) win; otherwise the
+    latest finished runs of the scale. A missing run says which make target produces it.
+    """
+    vae_run = find_run(cfg, "train-vae", cfg.vae_run_id, "make train-vae")
+    encoder_payload = load_weights(vae_run.info.run_id, WEIGHTS_NAME)
+    payloads = load_policy_payloads(
+        cfg, {"bc": cfg.eval.bc_run_id, "ensemble": cfg.eval.ensemble_run_id}
+    )
+    heads = {kind: payload for kind, (_, payload) in payloads.items()}
+    lineage = {
+        "lineage.vae_run_id": vae_run.info.run_id,
+        **{f"lineage.{kind}_run_id": run_id for kind, (run_id, _) in payloads.items()},
+    }
+    return encoder_payload, heads, lineage
+
+
 _WORKER: dict[str, Any] = {}
 
 
@@ -80,19 +101,8 @@ def init_worker(
         encoder = cmvae_from_payload(encoder_payload)
         norm = RangeNormaliser.from_cfg(plain["normalisation"]["commands"])
         nets = {kind: build_head(payload) for kind, payload in heads.items()}
-        test_time = plain["policy"]
-        unscented = tuple(test_time["unscented"][k] for k in ("alpha", "beta", "kappa"))
         for name, spec in specs.items():
-            policy = PredictivePolicy(
-                encoder,
-                nets[spec.head],
-                spec.samples,
-                spec.members,
-                norm,
-                propagation=test_time["propagation"] if spec.head == "ensemble" else "mc",
-                action=test_time["action"] if spec.head == "ensemble" else "mean",
-                unscented=unscented,
-            )
+            policy = policy_for(encoder, nets[spec.head], spec, norm, plain["policy"])
             policies[name] = (policy, as_tensordict_policy(policy))
     _WORKER["policies"] = policies
 
@@ -178,7 +188,10 @@ def table_rows(
     return rows
 
 
-def write_table(rows: list[dict[str, Any]], directory: Path) -> tuple[Path, Path, str]:
+def write_table(
+    rows: list[dict[str, Any]], directory: Path, stem: str = "table1"
+) -> tuple[Path, Path, str]:
+    """<stem>.md and <stem>.csv of rows with the same keys; returns both paths and the markdown."""
     columns = list(rows[0])
     markdown = "| " + " | ".join(columns) + " |\n|" + "---|" * len(columns) + "\n"
     markdown += "".join("| " + " | ".join(str(r[c]) for c in columns) + " |\n" for r in rows)
@@ -187,7 +200,7 @@ def write_table(rows: list[dict[str, Any]], directory: Path) -> tuple[Path, Path
         + "\n"
         + "".join(",".join(str(r[c]) for c in columns) + "\n" for r in rows)
     )
-    md_path, csv_path = directory / "table1.md", directory / "table1.csv"
+    md_path, csv_path = directory / f"{stem}.md", directory / f"{stem}.csv"
     md_path.write_text(markdown)
     csv_path.write_text(csv)
     return md_path, csv_path, markdown

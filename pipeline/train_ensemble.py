@@ -37,7 +37,7 @@ from pipeline.models.cmvae import CMVAE
 from pipeline.models.policies import PolicyEnsemble, bc_mlp
 from pipeline.models.policy_module import POLICY_KINDS, PolicyModule, sample_latent
 from pipeline.models.store import find_run, load_weights, save_weights
-from pipeline.sim.geometry import COMMAND_FIELDS
+from pipeline.sim.geometry import COMMAND_FIELDS, COMMAND_UNITS
 from pipeline.train_vae import load_cmvae
 
 WEIGHTS = {"bc": "bc.pt", "ensemble": "ensemble.pt"}
@@ -238,7 +238,7 @@ def log_prediction_plot(
             pred,
             expert,
             COMMAND_FIELDS,
-            ("m/s", "m/s", "m/s", "rad/s"),
+            COMMAND_UNITS,
             Path(tmp) / f"{kind}_predicted_vs_expert.png",
             std,
         )

@@ -71,3 +71,48 @@ def predicted_vs_true(
         ax.set_xlabel(f"true {names[j]} [{units[j]}]")
         ax.set_ylabel(f"predicted {names[j]}")
     return save(fig, path, dpi=110)
+
+
+def reliability_diagram(
+    curves: dict[tuple[str, str], np.ndarray],
+    levels: np.ndarray,
+    names: Sequence[str],
+    path: Path,
+) -> Path:
+    """Observed against nominal PIT frequency: a row per propagation, a panel per component.
+
+    `curves[(propagation, dataset)]` is (K, len(levels)); the diagonal is perfect calibration.
+    """
+    rows = list(dict.fromkeys(p for p, _ in curves))
+    fig, axes = plt.subplots(
+        len(rows), len(names), figsize=(2.6 * len(names), 2.5 * len(rows)), squeeze=False
+    )
+    for (propagation, dataset), curve in curves.items():
+        r = rows.index(propagation)
+        for j, ax in enumerate(axes[r]):
+            ax.plot(levels, curve[j], ".-", ms=3, lw=1, label=dataset)
+    for r, propagation in enumerate(rows):
+        for j, ax in enumerate(axes[r]):
+            ax.plot([0, 1], [0, 1], "k--", lw=0.7)
+            ax.set_title(f"{propagation}: {names[j]}", fontsize=8)
+            ax.set_xlabel("nominal P(Y <= q_p) = p", fontsize=7)
+            ax.set_ylabel("observed frequency", fontsize=7)
+            ax.tick_params(labelsize=6)
+    axes[0, 0].legend(fontsize=6)
+    return save(fig, path, dpi=100)
+
+
+def roc_panels(
+    curves: dict[str, list[tuple[str, np.ndarray, np.ndarray, float]]], path: Path
+) -> Path:
+    """ROC curves, a panel per score: curves[score] = [(label, fpr, tpr, auroc), ...]."""
+    fig, axes = plt.subplots(1, len(curves), figsize=(3.4 * len(curves), 3.3), squeeze=False)
+    for ax, (score, lines) in zip(axes.flat, curves.items()):
+        for label, fpr, tpr, area in lines:
+            ax.plot(fpr, tpr, lw=1, label=f"{label} ({area:.2f})")
+        ax.plot([0, 1], [0, 1], "k--", lw=0.7)
+        ax.set_title(f"score: {score} std", fontsize=9)
+        ax.set_xlabel("false positive rate (nominal frames)", fontsize=7)
+        ax.set_ylabel("true positive rate (noisy frames)", fontsize=7)
+        ax.legend(fontsize=6, loc="lower right")
+    return save(fig, path, dpi=100)

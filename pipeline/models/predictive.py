@@ -13,7 +13,9 @@ command between two good ones.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import Any
 
 import torch
 from tensordict.nn import TensorDictModule
@@ -142,6 +144,32 @@ class PredictivePolicy(nn.Module):
         scale = self.commands.scale()
         parts = (out.variance, out.aleatoric, out.epistemic, out.input)
         return (action, *(v.clamp_min(0).sqrt() * scale for v in parts))
+
+
+def policy_for(
+    encoder: CMVAE,
+    head: nn.Module,
+    spec: ModelSpec,
+    commands: RangeNormaliser,
+    test_time: Mapping[str, Any],
+    propagation: str | None = None,
+) -> PredictivePolicy:
+    """The policy of a named model under the test-time settings (`policy` in conf/).
+
+    `propagation` overrides policy.propagation; the BC baseline always takes z from one
+    sample and acts on its output.
+    """
+    ensemble = spec.head == "ensemble"
+    return PredictivePolicy(
+        encoder,
+        head,
+        spec.samples,
+        spec.members,
+        commands,
+        propagation=(propagation or test_time["propagation"]) if ensemble else "mc",
+        action=test_time["action"] if ensemble else "mean",
+        unscented=tuple(test_time["unscented"][k] for k in ("alpha", "beta", "kappa")),
+    )
 
 
 def as_tensordict_policy(policy: PredictivePolicy) -> TensorDictModule:

@@ -15,6 +15,7 @@ import numpy as np
 
 GATE_POSE_FIELDS = ("r", "theta", "psi", "phi")
 COMMAND_FIELDS = ("vx", "vy", "vz", "yaw_rate")
+COMMAND_UNITS = ("m/s", "m/s", "m/s", "rad/s")
 
 
 def wrap_angle(angle: float | np.ndarray) -> float | np.ndarray:

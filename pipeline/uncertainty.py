@@ -1,0 +1,274 @@
+"""`python -m pipeline.uncertainty` (part of `make eval`): is the predictive uncertainty any good?
+
+The ensemble's predictive mixture (N latent points x M members, as in closed loop) is scored
+on labelled frames: the policy set's validation episodes ("nominal") and the expert's
+held-out flights on noisy tracks (`make collect`, collect.heldout). Per propagation method
+(uncertainty.propagations) and command component: exact mixture NLL, closed-form CRPS,
+calibration error of the PIT, sharpness (mean predicted std) and RMSE of the mixture mean,
+in physical units. Out-of-distribution detection: AUROC of the total, epistemic and
+input-induced std (mean over components, normalised units) separating nominal frames from
+each noisy level's.
+
+Usage: python -m pipeline.uncertainty [scale=smoke] [uncertainty.propagations=[mc,unscented]]
+"""
+
+from __future__ import annotations
+
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import mlflow
+import numpy as np
+import torch
+from omegaconf import DictConfig, OmegaConf
+
+from pipeline import cli, evaluation, tracking
+from pipeline.config import ConfigError, load_config, project_path
+from pipeline.data.normalisation import RangeNormaliser
+from pipeline.data.schema import heldout_name, open_dataset, require_dataset
+from pipeline.models import plots
+from pipeline.models.mixture import (
+    component_weights,
+    mixture_cdf,
+    mixture_crps,
+    mixture_moments,
+    mixture_nll,
+)
+from pipeline.models.predictive import PROPAGATIONS, ModelSpec, PredictivePolicy, policy_for
+from pipeline.models.quality import (
+    RELIABILITY_LEVELS,
+    auroc,
+    calibration_error,
+    reliability_curve,
+    roc_curve,
+)
+from pipeline.sim.geometry import COMMAND_FIELDS
+from pipeline.train_ensemble import build_head, episode_split
+from pipeline.train_vae import cmvae_from_payload
+
+NOMINAL = "nominal"
+OOD_SCORES = ("total", "epistemic", "input")
+SCORE_METRICS = ("nll", "crps", "calibration_error", "sharpness", "rmse")
+
+
+@dataclass(frozen=True)
+class Labelled:
+    """Frames with the expert's commands (physical units)."""
+
+    name: str
+    images: np.ndarray  # uint8 (F, H, W, 3)
+    commands: np.ndarray  # float32 (F, 4)
+
+
+@dataclass(frozen=True)
+class Prediction:
+    """The predictive mixture on every frame: components in physical units, stds normalised."""
+
+    means: torch.Tensor  # (C, F, K), C = latent points x members
+    variances: torch.Tensor  # (C, F, K)
+    weights: torch.Tensor | None  # (C,) component weights; None = equal
+    mean: torch.Tensor  # (F, K) mixture mean
+    std: dict[str, torch.Tensor]  # total / aleatoric / epistemic / input -> (F, K)
+
+
+def validate(cfg: DictConfig) -> dict[str, Path]:
+    """Check the settings and the labelled inputs before anything is loaded."""
+    spec = cfg.uncertainty
+    unknown = [p for p in spec.propagations if p not in PROPAGATIONS]
+    if unknown or not spec.propagations:
+        raise ConfigError(
+            f"uncertainty.propagations {unknown or '[]'} not accepted; "
+            f"choose from {list(PROPAGATIONS)}"
+        )
+    for key in ("samples", "batch"):
+        if spec[key] < 1:
+            raise ConfigError(f"uncertainty.{key} must be at least 1, got {spec[key]}")
+    if not 1 <= spec.members <= cfg.policy.members:
+        raise ConfigError(
+            f"uncertainty.members must be in 1..{cfg.policy.members} (trained members), "
+            f"got {spec.members}"
+        )
+    directory = project_path(cfg.paths.datasets)
+    size = (cfg.sim.camera.height, cfg.sim.camera.width)
+    paths = {NOMINAL: require_dataset(directory, "policy", size, cfg.scale.name)}
+    for rn, hn in OmegaConf.to_container(cfg.collect.heldout.levels):
+        name = heldout_name(rn, hn)
+        paths[name] = require_dataset(directory, "policy", size, cfg.scale.name, name)
+    return paths
+
+
+def load_labelled(cfg: DictConfig, paths: dict[str, Path]) -> list[Labelled]:
+    """Nominal = the validation episodes of train-ensemble's split; held-out sets whole."""
+    sets = []
+    for name, path in paths.items():
+        with open_dataset(path, "policy") as file:
+            if name == NOMINAL:
+                _, rows = episode_split(
+                    file["episode"][:], cfg.policy.val_fraction, cfg.policy.seed
+                )
+                images, commands = file["images"][rows], file["commands"][rows]
+            else:
+                images, commands = file["images"][:], file["commands"][:]
+        sets.append(Labelled(name, images, commands))
+    return sets
+
+
+@torch.no_grad()
+def predict(
+    policy: PredictivePolicy, images: np.ndarray, batch: int, commands: RangeNormaliser
+) -> Prediction:
+    """The predictive mixture of every frame, in batches of the closed-loop call."""
+    means, variances, parts = [], [], []
+    weights = None
+    scale = commands.scale()
+    for start in range(0, len(images), batch):
+        pixels = torch.from_numpy(images[start : start + batch]).movedim(-1, -3)
+        mean, var, wm, wc = policy.components(pixels)  # (N, M, B, K), normalised
+        moments = mixture_moments(mean, var, wm, wc)
+        weights = component_weights(wm, mean.shape[1])
+        means.append(commands.denormalise(mean.flatten(0, 1)))
+        variances.append(var.flatten(0, 1).clamp_min(1e-12) * scale**2)
+        parts.append(
+            torch.stack([moments.variance, moments.aleatoric, moments.epistemic, moments.input])
+        )
+    stacked = torch.cat(parts, dim=1).clamp_min(0).sqrt()  # (4, F, K)
+    all_means = torch.cat(means, dim=1)
+    w = torch.full((all_means.shape[0],), 1.0 / all_means.shape[0]) if weights is None else weights
+    return Prediction(
+        means=all_means,
+        variances=torch.cat(variances, dim=1),
+        weights=weights,
+        mean=(w[:, None, None] * all_means).sum(dim=0),
+        std=dict(zip(("total", "aleatoric", "epistemic", "input"), stacked)),
+    )
+
+
+def score(pred: Prediction, targets: np.ndarray, batch: int, scale: torch.Tensor) -> dict:
+    """Per-component (K,) scores, the reliability curve (K, levels) and per-frame OoD scores."""
+    y = torch.from_numpy(targets).float()
+    nll, crps, pit = [], [], []
+    for start in range(0, len(y), batch):
+        part = slice(start, start + batch)
+        m, v, t = pred.means[:, part], pred.variances[:, part], y[part]
+        # mixture_* take (N, M, ...); the flattened components are one "member" each
+        nll.append(mixture_nll(m[:, None], v[:, None], t, pred.weights))
+        crps.append(mixture_crps(m[:, None], v[:, None], t, pred.weights))
+        pit.append(mixture_cdf(m[:, None], v[:, None], t, pred.weights))
+    pit_values = torch.cat(pit).numpy()
+    per_component = {
+        "nll": torch.cat(nll).mean(0).numpy(),
+        "crps": torch.cat(crps).mean(0).numpy(),
+        "calibration_error": np.array(
+            [calibration_error(pit_values[:, k]) for k in range(pit_values.shape[1])]
+        ),
+        "sharpness": (pred.std["total"] * scale).mean(0).numpy(),
+        "rmse": (pred.mean - y).pow(2).mean(0).sqrt().numpy(),
+    }
+    reliability = np.stack([reliability_curve(pit_values[:, k]) for k in range(y.shape[1])])
+    ood = {name: pred.std[name].mean(dim=1).numpy() for name in OOD_SCORES}
+    return {"per_component": per_component, "reliability": reliability, "ood": ood}
+
+
+def main(overrides: list[str], parent_run_id: str | None = None) -> dict[tuple[str, str], dict]:
+    """Score every propagation on every labelled set; returns (propagation, set) -> metrics."""
+    cfg = load_config(overrides)
+    paths = validate(cfg)
+    spec = cfg.uncertainty
+    encoder_payload, heads, lineage = evaluation.load_trained(cfg)
+    sets = load_labelled(cfg, paths)
+    commands = RangeNormaliser.from_cfg(cfg.normalisation.commands)
+    encoder = cmvae_from_payload(encoder_payload)
+    head = build_head(heads["ensemble"])
+    model = ModelSpec("BCE", "ensemble", spec.samples, spec.members)
+    test_time = OmegaConf.to_container(cfg.policy)
+    results: dict[tuple[str, str], dict] = {}
+    curves: dict[tuple[str, str], np.ndarray] = {}
+    roc: dict[str, list] = {name: [] for name in OOD_SCORES}
+    with tracking.stage_run(cfg, "uncertainty", parent_run_id=parent_run_id) as parent:
+        mlflow.log_params(lineage)
+        for propagation in spec.propagations:
+            policy = policy_for(encoder, head, model, commands, test_time, propagation)
+            scored = {}
+            for labelled in sets:
+                policy.reseed(spec.seed)
+                pred = predict(policy, labelled.images, spec.batch, commands)
+                scored[labelled.name] = score(pred, labelled.commands, spec.batch, commands.scale())
+                curves[(propagation, labelled.name)] = scored[labelled.name]["reliability"]
+            for labelled in sets:
+                metrics = summary_metrics(scored, labelled.name, propagation, roc)
+                results[(propagation, labelled.name)] = metrics
+                log_child(cfg, parent.info.run_id, propagation, labelled, metrics)
+        with tempfile.TemporaryDirectory() as tmp:
+            tmp = Path(tmp)
+            table = write_tables(results, tmp)
+            plots.reliability_diagram(
+                curves, RELIABILITY_LEVELS, COMMAND_FIELDS, tmp / "reliability.png"
+            )
+            if any(roc.values()):
+                plots.roc_panels(roc, tmp / "ood_roc.png")
+            for path in sorted(tmp.iterdir()):
+                mlflow.log_artifact(str(path))
+    print(
+        f"\nPredictive uncertainty of the ensemble (N = {spec.samples}, M = {spec.members}), "
+        "mean over command components:\n"
+    )
+    print(table)
+    return results
+
+
+def summary_metrics(scored: dict, name: str, propagation: str, roc: dict) -> dict[str, float]:
+    """Component means and per-component values; OoD AUROC of a noisy set against nominal."""
+    per_component = scored[name]["per_component"]
+    metrics = {metric: float(per_component[metric].mean()) for metric in SCORE_METRICS}
+    for metric in SCORE_METRICS:
+        for field, value in zip(COMMAND_FIELDS, per_component[metric]):
+            metrics[f"{metric}_{field}"] = float(value)
+    for part in OOD_SCORES:
+        metrics[f"pred_std_{part}"] = float(scored[name]["ood"][part].mean())
+    if name != NOMINAL:
+        for part in OOD_SCORES:
+            nominal, noisy = scored[NOMINAL]["ood"][part], scored[name]["ood"][part]
+            values = np.concatenate([nominal, noisy])
+            labels = np.r_[np.zeros(len(nominal), bool), np.ones(len(noisy), bool)]
+            metrics[f"ood_auroc_{part}"] = auroc(values, labels)
+            fpr, tpr = roc_curve(values, labels)
+            roc[part].append((f"{propagation}, {name}", fpr, tpr, metrics[f"ood_auroc_{part}"]))
+    return metrics
+
+
+def log_child(cfg, parent_id: str, propagation: str, labelled: Labelled, metrics: dict) -> None:
+    with mlflow.start_run(
+        run_name=f"{propagation} on {labelled.name}",
+        nested=True,
+        parent_run_id=parent_id,
+        tags={"stage": "uncertainty", "scale": cfg.scale.name, "role": "child"},
+    ):
+        mlflow.log_params(
+            {
+                "propagation": propagation,
+                "dataset": labelled.name,
+                "frames": len(labelled.images),
+                "samples": cfg.uncertainty.samples,
+                "members": cfg.uncertainty.members,
+            }
+        )
+        mlflow.log_metrics(metrics)
+
+
+def write_tables(results: dict[tuple[str, str], dict], directory: Path) -> str:
+    """uncertainty.md and uncertainty.csv (component means); returns the markdown."""
+    columns = [*SCORE_METRICS, *(f"ood_auroc_{p}" for p in OOD_SCORES)]
+    rows = [
+        {
+            "propagation": propagation,
+            "data": name,
+            **{c: f"{metrics[c]:.3f}" if c in metrics else "-" for c in columns},
+        }
+        for (propagation, name), metrics in results.items()
+    ]
+    return evaluation.write_table(rows, directory, "uncertainty")[2]
+
+
+if __name__ == "__main__":
+    cli.run(main)

@@ -1,0 +1,96 @@
+"""`python -m pipeline.uncertainty` at smoke scale on the real smoke models and held-out sets."""
+
+import math
+
+import mlflow
+import pytest
+
+from pipeline import uncertainty
+from pipeline.config import ConfigError
+from pipeline.errors import StageInputError
+from tests.conftest import tracking_uri
+
+METRICS = {
+    "nll",
+    "crps",
+    "calibration_error",
+    "sharpness",
+    "rmse",
+    "nll_vx",
+    "crps_yaw_rate",
+    "pred_std_input",
+}
+OOD = {"ood_auroc_total", "ood_auroc_epistemic", "ood_auroc_input"}
+
+
+@pytest.fixture(scope="module")
+def scored(smoke_models):
+    with tracking_uri(smoke_models["uri"]):
+        first = uncertainty.main(smoke_models["overrides"])
+        again = uncertainty.main(
+            [*smoke_models["overrides"], "uncertainty.propagations=[unscented,mean]"]
+        )
+    return {**smoke_models, "first": first, "again": again}
+
+
+def test_every_propagation_on_every_set(scored):
+    sets = ["nominal", "heldout-1-2", "heldout-1.5-2.5"]
+    assert set(scored["first"]) == {(p, s) for p in ("mc", "unscented", "mean") for s in sets}
+    for (_, name), metrics in scored["first"].items():
+        assert set(metrics) >= METRICS
+        assert all(math.isfinite(v) for v in metrics.values())
+        assert 0.0 <= metrics["calibration_error"] <= 0.5
+        assert metrics["sharpness"] > 0 and metrics["rmse"] > 0 and metrics["crps"] > 0
+        assert (set(metrics) >= OOD) == (name != "nominal")
+        for key in OOD & set(metrics):
+            assert 0.0 <= metrics[key] <= 1.0
+    # z = mu carries no input uncertainty: its score cannot rank anything
+    assert scored["first"][("mean", "heldout-1-2")]["pred_std_input"] == 0.0
+    assert scored["first"][("mean", "heldout-1-2")]["ood_auroc_input"] == 0.5
+    assert scored["first"][("mc", "nominal")]["pred_std_input"] > 0.0
+
+
+def test_deterministic_propagations_give_the_same_scores(scored):
+    for key in [("unscented", "heldout-1-2"), ("mean", "nominal")]:
+        assert scored["again"][key] == scored["first"][key]
+
+
+def test_mlflow_children_and_figures(scored):
+    mlflow.set_tracking_uri(scored["uri"])
+    runs = mlflow.search_runs(
+        experiment_names=["drone-racing"],
+        output_format="list",
+        filter_string="tags.stage = 'uncertainty'",
+        order_by=["attributes.start_time ASC"],
+    )
+    parents = [r for r in runs if r.data.tags.get("role") != "child"]
+    assert len(parents) == 2 and all(p.info.status == "FINISHED" for p in parents)
+    first = parents[0]
+    assert first.data.params["lineage.ensemble_run_id"]
+    artifacts = {a.path for a in mlflow.MlflowClient().list_artifacts(first.info.run_id)}
+    assert {"uncertainty.md", "uncertainty.csv", "reliability.png", "ood_roc.png"} <= artifacts
+    children = [r for r in runs if r.data.tags.get("mlflow.parentRunId") == first.info.run_id]
+    assert len(children) == 9
+    noisy = [c for c in children if c.data.params["dataset"] != "nominal"]
+    assert all(set(c.data.metrics) >= OOD for c in noisy)
+
+
+def test_missing_heldout_set_names_make_collect(smoke_models, tmp_path, mlflow_store):
+    (tmp_path / "data").mkdir()  # the policy set is there, the held-out sets are not
+    (tmp_path / "data" / "policy.h5").symlink_to(smoke_models["paths"]["policy"])
+    with pytest.raises(StageInputError, match="heldout-1-2.h5; run `make collect SCALE=smoke`"):
+        uncertainty.main(["scale=smoke", f"paths.datasets={tmp_path / 'data'}"])
+    assert mlflow.search_runs(search_all_experiments=True, output_format="list") == []
+
+
+@pytest.mark.parametrize(
+    "override,match",
+    [
+        ("uncertainty.propagations=[mc,magic]", "not accepted"),
+        ("uncertainty.members=7", "in 1..5"),
+        ("uncertainty.batch=0", "at least 1"),
+    ],
+)
+def test_bad_settings_fail_first(override, match, mlflow_store):
+    with pytest.raises(ConfigError, match=match):
+        uncertainty.main(["scale=smoke", override])
