@@ -51,6 +51,10 @@ def validate(cfg: DictConfig) -> None:
             f"eval.members must be in 1..{cfg.policy.members} (trained members), "
             f"got {cfg.eval.members}"
         )
+    if cfg.eval.failure_window_s <= 0:
+        raise ConfigError(
+            f"eval.failure_window_s must be positive, got {cfg.eval.failure_window_s}"
+        )
     for key in ("tracks", "trials", "workers"):
         if cfg.eval[key] < 1:
             raise ConfigError(f"eval.{key} must be at least 1, got {cfg.eval[key]}")
@@ -114,17 +118,22 @@ def main(overrides: list[str], parent_run_id: str | None = None) -> EvalResult:
                 flush=True,
             )
         mlflow.log_metric("eval_seconds", time.perf_counter() - start)
-        summary = evaluation.summarise(results)
+        summary = evaluation.summarise(results, cfg.eval.failure_window_s)
         log_children(cfg, parent.info.run_id, summary, models, levels, specs)
         rows = evaluation.table_rows(
             summary, models, levels, OmegaConf.to_container(cfg.eval.paper_table)
         )
         with tempfile.TemporaryDirectory() as tmp:
             tmp = Path(tmp)
-            md, csv, markdown = evaluation.write_table(rows, tmp)
+            markdown = evaluation.write_table(rows, tmp)[2]
             evaluation.bar_chart(summary, models, levels, tmp / "gates_by_level.png")
             plot_trajectories(cfg, results, models, levels, tmp / "trajectories.png")
-            for path in (md, csv, tmp / "gates_by_level.png", tmp / "trajectories.png"):
+            ensembles = [m for m in models if m in specs and specs[m].head == "ensemble"]
+            if ensembles:  # the last named, BCE-UI5 by default
+                evaluation.uncertainty_timelines(
+                    results, ensembles[-1], levels, tmp / "uncertainty_timeline.png"
+                )
+            for path in sorted(tmp.iterdir()):
                 mlflow.log_artifact(str(path))
         gates_max = cfg.track.laps * cfg.track.num_gates
         print(

@@ -22,12 +22,20 @@ from omegaconf import DictConfig
 from scipy import stats
 
 from pipeline.data.normalisation import RangeNormaliser
-from pipeline.models.predictive import STD_KEYS, ModelSpec, as_tensordict_policy, policy_for
+from pipeline.models.predictive import (
+    STD_KEYS,
+    ModelSpec,
+    as_tensordict_policy,
+    policy_for,
+    uncertainty_score,
+)
+from pipeline.models.quality import auroc
 from pipeline.models.store import find_run, load_weights
 from pipeline.plotting import plt, save
 from pipeline.seeding import derive_seed
 from pipeline.sim.env import DroneRacingEnv, expert_policy
 from pipeline.sim.rollout import fly
+from pipeline.sim.world import Ending
 from pipeline.train_ensemble import build_head, load_policy_payloads
 from pipeline.train_vae import WEIGHTS_NAME, cmvae_from_payload
 
@@ -100,6 +108,7 @@ def init_worker(
     if encoder_payload is not None:
         encoder = cmvae_from_payload(encoder_payload)
         norm = RangeNormaliser.from_cfg(plain["normalisation"]["commands"])
+        _WORKER["commands"] = norm
         nets = {kind: build_head(payload) for kind, payload in heads.items()}
         for name, spec in specs.items():
             policy = policy_for(encoder, nets[spec.head], spec, norm, plain["policy"])
@@ -117,11 +126,17 @@ def run_job(job: Job) -> dict[str, Any]:
         entry[0].reseed(job.episode_seed)
         policy = entry[1]
     flight, td = fly(env, policy, job.track_seed, job.episode_seed, return_rollout=True)
-    stds = {
-        key: float(td[key].mean()) if key in td.keys(include_nested=False) else 0.0
-        for key in STD_KEYS
-    }
-    return {"job": job, "flight": flight, "stds": stds}
+    learned = STD_KEYS[0] in td.keys(include_nested=False)
+    stds = {key: float(td[key].mean()) if learned else 0.0 for key in STD_KEYS}
+    series = None
+    if learned:  # per step: time, gates so far, and the uncertainty score of each std part
+        commands = _WORKER["commands"]
+        series = {
+            "time": td["next", "sim_time"].squeeze(-1).numpy(),
+            "gates": td["next", "gates_passed"].squeeze(-1).numpy(),
+            **{key: uncertainty_score(td[key], commands).numpy() for key in STD_KEYS},
+        }
+    return {"job": job, "flight": flight, "stds": stds, "series": series}
 
 
 def run_jobs(
@@ -146,7 +161,44 @@ def mean_ci95(values: Sequence[float]) -> tuple[float, float]:
     return float(x.mean()), float(half)
 
 
-def summarise(results: list[dict]) -> dict[tuple[str, int], dict[str, Any]]:
+FAILURES = (
+    Ending.CRASH.value,
+    Ending.LEFT_ARENA.value,
+    Ending.MISSED.value,
+    Ending.GATE_TIMEOUT.value,
+)
+
+
+def failure_aurocs(rows: list[dict], window_s: float) -> dict[str, float]:
+    """Does uncertainty rise before a failure? AUROC of each score over the last `window_s`
+    of every failed flight (positives) against every other step of the flights (negatives).
+
+    Empty when there is no failure or no step outside the windows; a score that is constant
+    (the deterministic BC head) gets no entry.
+    """
+    positives, scores = [], {key: [] for key in STD_KEYS}
+    for r in rows:
+        series = r["series"]
+        if series is None:
+            continue
+        failed = r["flight"].ending in FAILURES
+        positives.append(failed & (series["time"] >= series["time"][-1] - window_s))
+        for key in STD_KEYS:
+            scores[key].append(series[key])
+    if not positives:
+        return {}
+    labels = np.concatenate(positives)
+    if labels.all() or not labels.any():
+        return {}
+    out = {}
+    for key in STD_KEYS:
+        values = np.concatenate(scores[key])
+        if np.ptp(values) > 0:  # a constant score (BC, or input std of z = mu) ranks nothing
+            out["failure_auroc_" + key.removeprefix("pred_std_")] = auroc(values, labels)
+    return out
+
+
+def summarise(results: list[dict], window_s: float) -> dict[tuple[str, int], dict[str, Any]]:
     """Per (model, level): the metrics logged to each MLflow child run."""
     groups: dict[tuple[str, int], list[dict]] = defaultdict(list)
     for r in results:
@@ -163,6 +215,7 @@ def summarise(results: list[dict]) -> dict[tuple[str, int], dict[str, Any]]:
             "lap_time_s": float(np.mean(laps)) if laps else float("nan"),
             "command_change": float(np.mean([f.command_change for f in flights])),
             **{k: float(np.mean([r["stds"][k] for r in rows])) for k in STD_KEYS},
+            **failure_aurocs(rows, window_s),
             "flights": len(flights),
         }
     return out
@@ -222,3 +275,37 @@ def bar_chart(
     ax.set_ylabel("gates traversed (of 32), mean ± 95% CI")
     ax.legend(fontsize=7)
     return save(fig, path, dpi=110)
+
+
+def uncertainty_timelines(
+    results: list[dict], model: str, levels: Sequence[Sequence[float]], path: Path
+) -> Path:
+    """`model`'s uncertainty score along its first flight at every level: the three std parts,
+    gate passes (grey ticks) and the end of the flight (red cross if it failed)."""
+    fig, axes = plt.subplots(len(levels), 1, figsize=(8, 2.2 * len(levels)), squeeze=False)
+    for level, ax in enumerate(axes[:, 0]):
+        first = next(
+            r
+            for r in results
+            if r["job"].model == model
+            and r["job"].level == level
+            and r["job"].track == 0
+            and r["job"].trial == 0
+        )
+        series, flight = first["series"], first["flight"]
+        for key in ("pred_std_total", "pred_std_epistemic", "pred_std_input"):
+            ax.plot(series["time"], series[key], lw=0.8, label=key.removeprefix("pred_std_"))
+        passes = series["time"][np.flatnonzero(np.diff(series["gates"], prepend=0) > 0)]
+        for t in passes:
+            ax.axvline(t, color="0.75", lw=0.6, zorder=0)
+        if flight.ending in FAILURES:
+            ax.plot(series["time"][-1], series["pred_std_total"][-1], "rx", ms=9, mew=2)
+        rn, hn = levels[level]
+        ax.set_title(
+            f"{model}, RN={rn:g} HN={hn:g}: {flight.gates_passed} gates, {flight.ending}",
+            fontsize=8,
+        )
+        ax.set_ylabel("std (normalised)", fontsize=7)
+        ax.legend(fontsize=6, loc="upper left")
+    axes[-1, 0].set_xlabel("time [s]")
+    return save(fig, path, dpi=100)

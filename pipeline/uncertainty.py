@@ -35,7 +35,13 @@ from pipeline.models.mixture import (
     mixture_moments,
     mixture_nll,
 )
-from pipeline.models.predictive import PROPAGATIONS, ModelSpec, PredictivePolicy, policy_for
+from pipeline.models.predictive import (
+    PROPAGATIONS,
+    ModelSpec,
+    PredictivePolicy,
+    policy_for,
+    uncertainty_score,
+)
 from pipeline.models.quality import (
     RELIABILITY_LEVELS,
     auroc,
@@ -63,7 +69,7 @@ class Labelled:
 
 @dataclass(frozen=True)
 class Prediction:
-    """The predictive mixture on every frame: components in physical units, stds normalised."""
+    """The predictive mixture on every frame, in physical units."""
 
     means: torch.Tensor  # (C, F, K), C = latent points x members
     variances: torch.Tensor  # (C, F, K)
@@ -132,7 +138,7 @@ def predict(
         parts.append(
             torch.stack([moments.variance, moments.aleatoric, moments.epistemic, moments.input])
         )
-    stacked = torch.cat(parts, dim=1).clamp_min(0).sqrt()  # (4, F, K)
+    stacked = torch.cat(parts, dim=1).clamp_min(0).sqrt() * scale  # (4, F, K), physical
     all_means = torch.cat(means, dim=1)
     w = torch.full((all_means.shape[0],), 1.0 / all_means.shape[0]) if weights is None else weights
     return Prediction(
@@ -144,7 +150,7 @@ def predict(
     )
 
 
-def score(pred: Prediction, targets: np.ndarray, batch: int, scale: torch.Tensor) -> dict:
+def score(pred: Prediction, targets: np.ndarray, batch: int, commands: RangeNormaliser) -> dict:
     """Per-component (K,) scores, the reliability curve (K, levels) and per-frame OoD scores."""
     y = torch.from_numpy(targets).float()
     nll, crps, pit = [], [], []
@@ -162,11 +168,11 @@ def score(pred: Prediction, targets: np.ndarray, batch: int, scale: torch.Tensor
         "calibration_error": np.array(
             [calibration_error(pit_values[:, k]) for k in range(pit_values.shape[1])]
         ),
-        "sharpness": (pred.std["total"] * scale).mean(0).numpy(),
+        "sharpness": pred.std["total"].mean(0).numpy(),
         "rmse": (pred.mean - y).pow(2).mean(0).sqrt().numpy(),
     }
     reliability = np.stack([reliability_curve(pit_values[:, k]) for k in range(y.shape[1])])
-    ood = {name: pred.std[name].mean(dim=1).numpy() for name in OOD_SCORES}
+    ood = {name: uncertainty_score(pred.std[name], commands).numpy() for name in OOD_SCORES}
     return {"per_component": per_component, "reliability": reliability, "ood": ood}
 
 
@@ -193,7 +199,7 @@ def main(overrides: list[str], parent_run_id: str | None = None) -> dict[tuple[s
             for labelled in sets:
                 policy.reseed(spec.seed)
                 pred = predict(policy, labelled.images, spec.batch, commands)
-                scored[labelled.name] = score(pred, labelled.commands, spec.batch, commands.scale())
+                scored[labelled.name] = score(pred, labelled.commands, spec.batch, commands)
                 curves[(propagation, labelled.name)] = scored[labelled.name]["reliability"]
             for labelled in sets:
                 metrics = summary_metrics(scored, labelled.name, propagation, roc)
@@ -225,7 +231,7 @@ def summary_metrics(scored: dict, name: str, propagation: str, roc: dict) -> dic
         for field, value in zip(COMMAND_FIELDS, per_component[metric]):
             metrics[f"{metric}_{field}"] = float(value)
     for part in OOD_SCORES:
-        metrics[f"pred_std_{part}"] = float(scored[name]["ood"][part].mean())
+        metrics[f"score_{part}"] = float(scored[name]["ood"][part].mean())
     if name != NOMINAL:
         for part in OOD_SCORES:
             nominal, noisy = scored[NOMINAL]["ood"][part], scored[name]["ood"][part]

@@ -1,10 +1,15 @@
 """`make eval` at smoke scale on real smoke checkpoints, and its MLflow layout."""
 
+from types import SimpleNamespace
+
 import mlflow
+import numpy as np
 import pytest
 
 from pipeline import eval as evaluate
+from pipeline import evaluation
 from pipeline.config import ConfigError
+from pipeline.models.predictive import STD_KEYS
 from tests.conftest import tracking_uri
 
 
@@ -25,7 +30,13 @@ def test_eval_mlflow_layout(smoke_eval):
     parent = parents[0]
     assert parent.info.status == "FINISHED"
     artifacts = {a.path for a in mlflow.MlflowClient().list_artifacts(parent.info.run_id)}
-    assert {"table1.md", "table1.csv", "gates_by_level.png", "trajectories.png"} <= artifacts
+    assert {
+        "table1.md",
+        "table1.csv",
+        "gates_by_level.png",
+        "trajectories.png",
+        "uncertainty_timeline.png",
+    } <= artifacts
     children = mlflow.search_runs(
         experiment_names=["drone-racing"],
         output_format="list",
@@ -53,6 +64,54 @@ def test_eval_mlflow_layout(smoke_eval):
     assert "paper (1.5,2.5)" in table and "| BCE-UI3 |" in table
 
 
+def test_failure_auroc_is_logged_for_ensembles_that_failed(smoke_eval):
+    logged = {
+        key: s["failure_auroc_total"]
+        for key, s in smoke_eval["summary"].items()
+        if "failure_auroc_total" in s
+    }
+    assert logged, "no learned flight failed at smoke scale"
+    assert all(model.startswith("BCE") for model, _ in logged)  # BC's std is constant zero
+    assert all(0.0 <= v <= 1.0 for v in logged.values())
+
+
+def flight_rows(endings, steps=90, hz=30.0, rise_s=None):
+    """Rows as run_job returns them, with a score that jumps `rise_s` before each end."""
+    rows = []
+    for ending in endings:
+        time = np.arange(1, steps + 1) / hz
+        score = np.zeros(steps)
+        if rise_s is not None:
+            score[time >= time[-1] - rise_s] = 1.0
+        series = {"time": time, "gates": np.zeros(steps, int)}
+        series.update({key: score for key in STD_KEYS})
+        rows.append({"flight": SimpleNamespace(ending=ending), "series": series})
+    return rows
+
+
+def test_failure_auroc_on_constructed_flights():
+    rising = flight_rows(["crash", "time_limit"], rise_s=0.5)
+    # the score rises in the last 0.5 s of every flight, the window is the last 1 s of failures
+    expected = brute_force(rising, window_s=1.0)
+    got = evaluation.failure_aurocs(rising, window_s=1.0)
+    assert got["failure_auroc_total"] == pytest.approx(expected)
+    assert 0.5 < got["failure_auroc_total"] < 1.0
+    only_crash = flight_rows(["crash"], rise_s=1.0)
+    assert evaluation.failure_aurocs(only_crash, 1.0)["failure_auroc_epistemic"] == 1.0
+    assert evaluation.failure_aurocs(flight_rows(["finished", "time_limit"]), 1.0) == {}
+
+
+def brute_force(rows, window_s):
+    pos, neg = [], []
+    for r in rows:
+        t, s = r["series"]["time"], r["series"]["pred_std_total"]
+        for ti, si in zip(t, s):
+            late = r["flight"].ending == "crash" and ti >= t[-1] - window_s
+            (pos if late else neg).append(si)
+    pairs = [(p > n) + 0.5 * (p == n) for p in pos for n in neg]
+    return sum(pairs) / len(pairs)
+
+
 def test_expert_flies_every_level(smoke_eval):
     for level in range(3):
         assert smoke_eval["summary"][("expert", level)]["gates_mean"] == 8.0
@@ -66,6 +125,7 @@ def test_expert_flies_every_level(smoke_eval):
         ("eval.levels=[[1.0]]", "two non-negative numbers"),
         ("eval.levels=[[1.0,-2.0]]", "non-negative"),
         ("eval.members=9", "eval.members must be in 1..5"),
+        ("eval.failure_window_s=0", "must be positive"),
     ],
 )
 def test_bad_input_before_any_flight(override, match, mlflow_store):

@@ -18,7 +18,7 @@ METRICS = {
     "rmse",
     "nll_vx",
     "crps_yaw_rate",
-    "pred_std_input",
+    "score_input",
 }
 OOD = {"ood_auroc_total", "ood_auroc_epistemic", "ood_auroc_input"}
 
@@ -45,9 +45,9 @@ def test_every_propagation_on_every_set(scored):
         for key in OOD & set(metrics):
             assert 0.0 <= metrics[key] <= 1.0
     # z = mu carries no input uncertainty: its score cannot rank anything
-    assert scored["first"][("mean", "heldout-1-2")]["pred_std_input"] == 0.0
+    assert scored["first"][("mean", "heldout-1-2")]["score_input"] == 0.0
     assert scored["first"][("mean", "heldout-1-2")]["ood_auroc_input"] == 0.5
-    assert scored["first"][("mc", "nominal")]["pred_std_input"] > 0.0
+    assert scored["first"][("mc", "nominal")]["score_input"] > 0.0
 
 
 def test_deterministic_propagations_give_the_same_scores(scored):

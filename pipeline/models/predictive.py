@@ -146,6 +146,13 @@ class PredictivePolicy(nn.Module):
         return (action, *(v.clamp_min(0).sqrt() * scale for v in parts))
 
 
+def uncertainty_score(std: torch.Tensor, commands: RangeNormaliser) -> torch.Tensor:
+    """One number per frame from a (..., K) std in physical units: the mean over command
+    components in normalised units, so that m/s and rad/s weigh alike (OoD and failure score).
+    """
+    return (std / commands.scale().to(std)).mean(dim=-1)
+
+
 def policy_for(
     encoder: CMVAE,
     head: nn.Module,
