@@ -8,7 +8,7 @@ STAMP := $(VENV)/.installed-stamp
 
 .DEFAULT_GOAL := help
 UI_PORT ?= 5000
-.PHONY: help setup all collect train-vae train-ensemble eval sweep fly ui test bench lint clean-data
+.PHONY: help setup all collect train-vae train-ensemble eval report sweep fly ui test bench lint clean-data
 
 help: ## list the targets
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  make %-16s %s\n", $$1, $$2}'
@@ -23,9 +23,9 @@ $(STAMP): pyproject.toml
 
 setup: $(STAMP) ## create .venv and install the package with its test extras
 
-all: collect train-vae train-ensemble eval ## run every stage in order at SCALE
+all: collect train-vae train-ensemble eval report ## run every stage in order at SCALE
 
-collect: setup ## perception + policy datasets -> datasets/$(SCALE)/
+collect: setup ## perception, policy and held-out datasets -> datasets/$(SCALE)/
 	$(PY) -m pipeline.collect scale=$(SCALE) $(ARGS)
 
 train-vae: setup ## CM-VAE on the perception set -> MLflow run (stage=train-vae)
@@ -37,6 +37,9 @@ train-ensemble: setup ## BC baseline + policy ensemble on the frozen encoder -> 
 eval: setup ## Table 1 (closed-loop flights) and the uncertainty-quality scores
 	$(PY) -m pipeline.eval scale=$(SCALE) $(ARGS)
 	$(PY) -m pipeline.uncertainty scale=$(SCALE) $(ARGS)
+
+report: setup ## one self-contained HTML page from MLflow -> reports/$(SCALE)/report.html
+	$(PY) -m pipeline.report scale=$(SCALE) $(ARGS)
 
 sweep: setup ## e.g. make sweep SWEEP="--param samples=1,3,5"
 	$(PY) -m pipeline.sweep $(SWEEP) scale=$(SCALE) $(ARGS)

@@ -6,16 +6,22 @@ import statistics
 import time
 
 import torch
+from omegaconf import DictConfig
 from tensordict.nn import TensorDictModule
 
 from benchmarks.timing import median_us
+from pipeline import evaluation
+from pipeline.config import as_dict
 from pipeline.data.normalisation import RangeNormaliser
+from pipeline.errors import StageInputError
 from pipeline.models.cmvae import CMVAE
 from pipeline.models.mixture import mixture_moments
 from pipeline.models.policies import PolicyEnsemble, bc_mlp
-from pipeline.models.predictive import PredictivePolicy
+from pipeline.models.predictive import STD_KEYS, ModelSpec, PredictivePolicy, policy_for
 from pipeline.sim.env import DroneRacingEnv
 from pipeline.sim.rollout import fly
+from pipeline.train_ensemble import build_head
+from pipeline.train_vae import cmvae_from_payload
 
 
 def naive_head(head: PolicyEnsemble, z: torch.Tensor, members: int):
@@ -69,6 +75,8 @@ def latency(plain: dict) -> dict[str, float]:
             out["head_naive_loop_ui5_us"] = median_us(lambda: naive_head(ensemble, z, 5), 100)
             out["latency_naive_ui5_us"] = out["encoder_us"] + out["head_naive_loop_ui5_us"]
         out["ui5_vs_ui1"] = out["latency_bce_ui5_us"] / out["latency_bce_ui1_us"]
+        out["unscented_vs_mc_n5"] = out["latency_unscented_us"] / out["latency_bce_ui5_us"]
+        out["unscented_vs_mc_n32"] = out["latency_unscented_us"] / out["latency_bce_ui32_us"]
         out["head_naive_vs_batched_ui5"] = (
             out["head_naive_loop_ui5_us"] / out["head_batched_ui5_us"]
         )
@@ -108,3 +116,56 @@ def closed_loop(plain: dict, world_rate: float) -> dict[str, float]:
     env.close()
     rate = statistics.median(rates)
     return {"closed_loop_sim_s_per_wall_s": rate, "closed_loop_vs_pyflyt": rate / world_rate}
+
+
+class TimedPolicy(torch.nn.Module):
+    """Adds up the wall time spent inside the wrapped policy."""
+
+    def __init__(self, policy: PredictivePolicy):
+        super().__init__()
+        self.policy, self.seconds = policy, 0.0
+
+    def forward(self, pixels):
+        start = time.perf_counter()
+        out = self.policy(pixels)
+        self.seconds += time.perf_counter() - start
+        return out
+
+
+# propagation variants of the real-time question: name -> (policy.propagation, N)
+REALTIME_VARIANTS = {"mc_n5": ("mc", 5), "mc_n32": ("mc", 32), "unscented": ("unscented", 1)}
+
+
+def gates_per_policy_ms(cfg: DictConfig) -> dict[str, float]:
+    """The trained ensemble flies the first nominal evaluation track under each propagation;
+    gates traversed per millisecond of policy time (encoder included, one thread).
+
+    Needs `make train-ensemble` at this scale; without trained models it returns nothing.
+    """
+    try:
+        encoder_payload, heads, _ = evaluation.load_trained(cfg)
+    except StageInputError as error:
+        print(f"gates per policy ms: skipped ({error})")
+        return {}
+    plain = as_dict(cfg)
+    torch.set_num_threads(1)
+    encoder = cmvae_from_payload(encoder_payload)
+    head = build_head(heads["ensemble"])
+    norm = RangeNormaliser.from_cfg(plain["normalisation"]["commands"])
+    job = evaluation.make_jobs(["BCE"], [cfg.eval.levels[0]], 1, 1, cfg.eval.seed)[0]
+    env = DroneRacingEnv(plain)
+    env.radius_noise, env.height_noise = job.radius_noise, job.height_noise
+    out = {}
+    for name, (propagation, samples) in REALTIME_VARIANTS.items():
+        spec = ModelSpec("BCE", "ensemble", samples, cfg.eval.members)
+        policy = policy_for(encoder, head, spec, norm, plain["policy"], propagation)
+        policy.reseed(job.episode_seed)
+        timed = TimedPolicy(policy)
+        module = TensorDictModule(timed, in_keys=["pixels"], out_keys=["action", *STD_KEYS])
+        flight = fly(env, module, job.track_seed, job.episode_seed)
+        steps = round(flight.sim_time_s * plain["sim"]["policy_hz"])
+        out[f"flight_gates_{name}"] = flight.gates_passed
+        out[f"flight_policy_ms_per_step_{name}"] = 1e3 * timed.seconds / max(steps, 1)
+        out[f"gates_per_policy_ms_{name}"] = flight.gates_passed / (1e3 * timed.seconds)
+    env.close()
+    return out

@@ -7,12 +7,14 @@ Each figure is a ratio of two variants measured in the same run, medians over re
 from __future__ import annotations
 
 import json
+import tempfile
+from pathlib import Path
 
 import mlflow
 from omegaconf import OmegaConf
 
 from benchmarks import collect_speed, policy_speed, training_speed
-from pipeline import cli, tracking
+from pipeline import cli, evaluation, tracking
 from pipeline.config import as_dict, load_config
 
 GOALS = {  # metric: (goal, higher is better)
@@ -26,6 +28,16 @@ GOALS = {  # metric: (goal, higher is better)
     "ui5_vs_ui1": (1.2, False),
     "head_naive_vs_batched_ui5": (10.0, True),
 }
+
+
+def goal_row(name: str, value: float) -> dict[str, str]:
+    """metric, value, and the goal with ok / MISSED where the metric has one."""
+    goal = GOALS.get(name)
+    mark = ""
+    if goal is not None:
+        ok = value >= goal[0] if goal[1] else value <= goal[0]
+        mark = f"{'>=' if goal[1] else '<='} {goal[0]:g} {'ok' if ok else 'MISSED'}"
+    return {"metric": name, "value": f"{value:.3f}", "goal": mark}
 
 
 def main(overrides: list[str]) -> dict[str, float]:
@@ -42,16 +54,16 @@ def main(overrides: list[str]) -> dict[str, float]:
         results.update(training_speed.ensemble())
         results.update(policy_speed.latency(plain))
         results.update(policy_speed.closed_loop(plain, results["pyflyt_sim_s_per_wall_s"]))
+        results.update(policy_speed.gates_per_policy_ms(cfg))
         mlflow.log_metrics(results)
         mlflow.log_dict(results, "bench.json")
+        rows = [goal_row(name, value) for name, value in results.items()]
+        with tempfile.TemporaryDirectory() as tmp:
+            for path in evaluation.write_table(rows, Path(tmp), "bench")[:2]:
+                mlflow.log_artifact(str(path))
     print(f"{'metric':42s} {'value':>10s}  goal")
-    for name, value in results.items():
-        goal = GOALS.get(name)
-        mark = ""
-        if goal is not None:
-            ok = value >= goal[0] if goal[1] else value <= goal[0]
-            mark = f"{'>=' if goal[1] else '<='} {goal[0]:g} {'ok' if ok else 'MISSED'}"
-        print(f"{name:42s} {value:10.3f}  {mark}")
+    for row in rows:
+        print(f"{row['metric']:42s} {row['value']:>10s}  {row['goal']}")
     print(json.dumps(results))
     return results
 

@@ -11,6 +11,7 @@ defaults:
   - policy: ensemble
   - eval: paper
   - uncertainty: quality
+  - report: html
   - tracking: mlflow
   - scale: default
   - _self_

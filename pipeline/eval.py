@@ -153,24 +153,18 @@ def log_children(cfg, parent_id: str, summary, models, levels, specs: dict[str, 
                 for k, v in summary[(model, level)].items()
                 if not (isinstance(v, float) and math.isnan(v))
             }
-            with mlflow.start_run(
-                run_name=f"{model} ({rn:g},{hn:g})",
-                nested=True,
-                parent_run_id=parent_id,
-                tags={"stage": "eval", "scale": cfg.scale.name, "role": "child"},
-            ):
-                mlflow.log_params(
-                    {
-                        "propagation": cfg.policy.propagation if spec else "none",
-                        "action": cfg.policy.action if spec else "none",
-                        "model": model,
-                        "samples": spec.samples if spec else 0,
-                        "members": spec.members if spec else 0,
-                        "radius_noise": rn,
-                        "height_noise": hn,
-                    }
-                )
-                mlflow.log_metrics(metrics)
+            params = {
+                "propagation": cfg.policy.propagation if spec else "none",
+                "action": cfg.policy.action if spec else "none",
+                "model": model,
+                "samples": spec.samples if spec else 0,
+                "members": spec.members if spec else 0,
+                "radius_noise": rn,
+                "height_noise": hn,
+            }
+            tracking.log_child_run(
+                cfg, parent_id, "eval", f"{model} ({rn:g},{hn:g})", params, metrics
+            )
 
 
 def plot_trajectories(cfg, results, models, levels, path: Path) -> Path:

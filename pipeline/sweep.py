@@ -21,7 +21,7 @@ import numpy as np
 import yaml
 from omegaconf import OmegaConf
 
-from pipeline import cli, tracking
+from pipeline import cli, evaluation, tracking
 from pipeline import eval as evaluate
 from pipeline.config import ConfigError, load_config
 from pipeline.plotting import plt, save
@@ -110,27 +110,26 @@ def main(argv: list[str]) -> dict:
                     result.run_id, f"gates_mean_{model}_level{level}", s["gates_mean"]
                 )
         with tempfile.TemporaryDirectory() as tmp:
-            table = summary_table(rows, list(swept))
-            (Path(tmp) / "sweep_summary.md").write_text(table)
-            mlflow.log_artifact(str(Path(tmp) / "sweep_summary.md"))
-            mlflow.log_artifact(str(sweep_plot(rows, list(swept), Path(tmp) / "sweep_gates.png")))
+            md, csv, table = evaluation.write_table(
+                summary_rows(rows, list(swept)), Path(tmp), "sweep_summary"
+            )
+            for path in (md, csv, sweep_plot(rows, list(swept), Path(tmp) / "sweep_gates.png")):
+                mlflow.log_artifact(str(path))
         print(table)
     return {"run_id": parent.info.run_id, "rows": rows}
 
 
-def summary_table(rows: list[dict], keys: list[str]) -> str:
-    columns = [*keys, "model", "level", "gates (mean ± 95% CI)", "crash rate"]
-    lines = ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
-    for r in rows:
-        cells = [
-            *(str(r[k]) for k in keys),
-            r["model"],
-            str(list(r["level"])),
-            f"{r['gates_mean']:.1f} ± {r['gates_ci95']:.1f}",
-            f"{r['crash_rate']:.2f}",
-        ]
-        lines.append("| " + " | ".join(cells) + " |")
-    return "\n".join(lines) + "\n"
+def summary_rows(rows: list[dict], keys: list[str]) -> list[dict[str, str]]:
+    return [
+        {
+            **{k: str(r[k]) for k in keys},
+            "model": r["model"],
+            "level": str(list(r["level"])),
+            "gates (mean ± 95% CI)": f"{r['gates_mean']:.1f} ± {r['gates_ci95']:.1f}",
+            "crash rate": f"{r['crash_rate']:.2f}",
+        }
+        for r in rows
+    ]
 
 
 def sweep_plot(rows: list[dict], keys: list[str], path: Path) -> Path:

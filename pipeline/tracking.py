@@ -144,3 +144,22 @@ def latest_finished_run(cfg: DictConfig, stage: str, extra_filter: str = "") -> 
         output_format="list",
     )
     return runs[0] if runs else None
+
+
+def log_child_run(
+    cfg: DictConfig,
+    parent_run_id: str,
+    stage: str,
+    name: str,
+    params: Mapping[str, Any],
+    metrics: Mapping[str, float],
+) -> None:
+    """One nested result run (tag role=child) under a stage's parent run."""
+    with mlflow.start_run(
+        run_name=name,
+        nested=True,
+        parent_run_id=parent_run_id,
+        tags={"stage": stage, "scale": cfg.scale.name, "role": "child"},
+    ):
+        mlflow.log_params(dict(params))
+        mlflow.log_metrics(dict(metrics))

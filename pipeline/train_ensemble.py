@@ -34,6 +34,7 @@ from pipeline.data.normalisation import RangeNormaliser
 from pipeline.data.schema import config_hash, content_hash, open_dataset, require_dataset
 from pipeline.models import plots
 from pipeline.models.cmvae import CMVAE
+from pipeline.models.mixture import mixture_moments
 from pipeline.models.policies import PolicyEnsemble, bc_mlp
 from pipeline.models.policy_module import POLICY_KINDS, PolicyModule, sample_latent
 from pipeline.models.store import find_run, load_weights, save_weights
@@ -228,11 +229,9 @@ def log_prediction_plot(
     if kind == "bc":
         pred, std = norm.denormalise(module.net(z)).numpy(), None
     else:
-        mean, var = module.net(z)
-        mix_mean = mean.mean(0)
-        mix_var = (var + mean.pow(2)).mean(0) - mix_mean.pow(2)
-        pred = norm.denormalise(mix_mean).numpy()
-        std = (mix_var.clamp_min(0).sqrt() * norm.scale()).numpy()
+        mixture = mixture_moments(*(t.unsqueeze(0) for t in module.net(z)))  # one sample
+        pred = norm.denormalise(mixture.mean).numpy()
+        std = (mixture.variance.clamp_min(0).sqrt() * norm.scale()).numpy()
     with tempfile.TemporaryDirectory() as tmp:
         out = plots.predicted_vs_true(
             pred,

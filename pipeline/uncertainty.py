@@ -176,8 +176,14 @@ def score(pred: Prediction, targets: np.ndarray, batch: int, commands: RangeNorm
     return {"per_component": per_component, "reliability": reliability, "ood": ood}
 
 
-def main(overrides: list[str], parent_run_id: str | None = None) -> dict[tuple[str, str], dict]:
-    """Score every propagation on every labelled set; returns (propagation, set) -> metrics."""
+@dataclass(frozen=True)
+class UncertaintyResult:
+    run_id: str
+    metrics: dict[tuple[str, str], dict[str, float]]  # (propagation, labelled set) -> metrics
+
+
+def main(overrides: list[str], parent_run_id: str | None = None) -> UncertaintyResult:
+    """Score every propagation on every labelled set and log it."""
     cfg = load_config(overrides)
     paths = validate(cfg)
     spec = cfg.uncertainty
@@ -220,7 +226,7 @@ def main(overrides: list[str], parent_run_id: str | None = None) -> dict[tuple[s
         "mean over command components:\n"
     )
     print(table)
-    return results
+    return UncertaintyResult(parent.info.run_id, results)
 
 
 def summary_metrics(scored: dict, name: str, propagation: str, roc: dict) -> dict[str, float]:
@@ -244,22 +250,15 @@ def summary_metrics(scored: dict, name: str, propagation: str, roc: dict) -> dic
 
 
 def log_child(cfg, parent_id: str, propagation: str, labelled: Labelled, metrics: dict) -> None:
-    with mlflow.start_run(
-        run_name=f"{propagation} on {labelled.name}",
-        nested=True,
-        parent_run_id=parent_id,
-        tags={"stage": "uncertainty", "scale": cfg.scale.name, "role": "child"},
-    ):
-        mlflow.log_params(
-            {
-                "propagation": propagation,
-                "dataset": labelled.name,
-                "frames": len(labelled.images),
-                "samples": cfg.uncertainty.samples,
-                "members": cfg.uncertainty.members,
-            }
-        )
-        mlflow.log_metrics(metrics)
+    params = {
+        "propagation": propagation,
+        "dataset": labelled.name,
+        "frames": len(labelled.images),
+        "samples": cfg.uncertainty.samples,
+        "members": cfg.uncertainty.members,
+    }
+    name = f"{propagation} on {labelled.name}"
+    tracking.log_child_run(cfg, parent_id, "uncertainty", name, params, metrics)
 
 
 def write_tables(results: dict[tuple[str, str], dict], directory: Path) -> str:

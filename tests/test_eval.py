@@ -22,13 +22,8 @@ def smoke_eval(smoke_models):
 
 def test_eval_mlflow_layout(smoke_eval):
     mlflow.set_tracking_uri(smoke_eval["uri"])
-    runs = mlflow.search_runs(
-        experiment_names=["drone-racing"], output_format="list", filter_string="tags.stage = 'eval'"
-    )
-    parents = [r for r in runs if r.data.tags.get("role") != "child"]
-    assert len(parents) == 1
-    parent = parents[0]
-    assert parent.info.status == "FINISHED"
+    parent = mlflow.get_run(smoke_eval["eval_run"])
+    assert parent.info.status == "FINISHED" and parent.data.tags["stage"] == "eval"
     artifacts = {a.path for a in mlflow.MlflowClient().list_artifacts(parent.info.run_id)}
     assert {
         "table1.md",

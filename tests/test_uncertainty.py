@@ -26,10 +26,10 @@ OOD = {"ood_auroc_total", "ood_auroc_epistemic", "ood_auroc_input"}
 @pytest.fixture(scope="module")
 def scored(smoke_models):
     with tracking_uri(smoke_models["uri"]):
-        first = uncertainty.main(smoke_models["overrides"])
+        first = uncertainty.main(smoke_models["overrides"]).metrics
         again = uncertainty.main(
             [*smoke_models["overrides"], "uncertainty.propagations=[unscented,mean]"]
-        )
+        ).metrics
     return {**smoke_models, "first": first, "again": again}
 
 
@@ -55,24 +55,31 @@ def test_deterministic_propagations_give_the_same_scores(scored):
         assert scored["again"][key] == scored["first"][key]
 
 
-def test_mlflow_children_and_figures(scored):
-    mlflow.set_tracking_uri(scored["uri"])
-    runs = mlflow.search_runs(
+def test_mlflow_children_and_figures(smoke_models):
+    with tracking_uri(smoke_models["uri"]):
+        result = uncertainty.main([*smoke_models["overrides"], "uncertainty.propagations=[mc]"])
+    mlflow.set_tracking_uri(smoke_models["uri"])
+    run = mlflow.get_run(result.run_id)
+    assert run.info.status == "FINISHED" and run.data.tags["stage"] == "uncertainty"
+    assert run.data.params["lineage.ensemble_run_id"]
+    artifacts = {a.path for a in mlflow.MlflowClient().list_artifacts(result.run_id)}
+    assert {"uncertainty.md", "uncertainty.csv", "reliability.png", "ood_roc.png"} <= artifacts
+    children = mlflow.search_runs(
         experiment_names=["drone-racing"],
         output_format="list",
-        filter_string="tags.stage = 'uncertainty'",
-        order_by=["attributes.start_time ASC"],
+        filter_string=f"tags.mlflow.parentRunId = '{result.run_id}'",
     )
-    parents = [r for r in runs if r.data.tags.get("role") != "child"]
-    assert len(parents) == 2 and all(p.info.status == "FINISHED" for p in parents)
-    first = parents[0]
-    assert first.data.params["lineage.ensemble_run_id"]
-    artifacts = {a.path for a in mlflow.MlflowClient().list_artifacts(first.info.run_id)}
-    assert {"uncertainty.md", "uncertainty.csv", "reliability.png", "ood_roc.png"} <= artifacts
-    children = [r for r in runs if r.data.tags.get("mlflow.parentRunId") == first.info.run_id]
-    assert len(children) == 9
-    noisy = [c for c in children if c.data.params["dataset"] != "nominal"]
-    assert all(set(c.data.metrics) >= OOD for c in noisy)
+    assert sorted(c.data.params["dataset"] for c in children) == [
+        "heldout-1-2",
+        "heldout-1.5-2.5",
+        "nominal",
+    ]
+    for child in children:
+        assert (
+            child.data.metrics["nll"] == result.metrics[("mc", child.data.params["dataset"])]["nll"]
+        )
+        noisy = child.data.params["dataset"] != "nominal"
+        assert (set(child.data.metrics) >= OOD) == noisy
 
 
 def test_missing_heldout_set_names_make_collect(smoke_models, tmp_path, mlflow_store):

@@ -79,9 +79,8 @@ def densest_mode(
     Starts at the component mean of highest mixture density and climbs with the Gaussian
     mean-shift fixed point x <- sum_j r_j mu_j / var_j / sum_j r_j / var_j (r_j: responsibilities).
     """
-    mu = means.flatten(0, 1)  # (C, ..., K)
-    var = variances.flatten(0, 1).clamp_min(1e-12)
-    log_w = _log_weights(mu.shape[0], weights, mu)
+    mu, var, log_w = _flatten(means, variances, weights)
+    var = var.clamp_min(1e-12)
 
     def log_components(x: torch.Tensor) -> torch.Tensor:  # x (..., K) -> (C, ..., K)
         return log_w - 0.5 * (var.log() + (x - mu).pow(2) / var)
@@ -111,13 +110,17 @@ def component_weights(point_weights: torch.Tensor | None, members: int) -> torch
     return (point / point.sum()).repeat_interleave(members) / members
 
 
-def _log_weights(count: int, weights: torch.Tensor | None, like: torch.Tensor) -> torch.Tensor:
-    """(C, 1, ..., 1) log component weights broadcastable against (C, ..., K)."""
+def _flatten(
+    means: torch.Tensor, variances: torch.Tensor, weights: torch.Tensor | None
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """(C, ..., K) component means and variances, and (C, 1, ..., 1) log weights (C = N*M)."""
+    flat_means, flat_vars = means.flatten(0, 1), variances.flatten(0, 1)
+    count = flat_means.shape[0]
     if weights is None:
-        log_w = torch.full((count,), -math.log(count), dtype=like.dtype)
+        log_w = torch.full((count,), -math.log(count), dtype=flat_means.dtype)
     else:
-        log_w = weights.to(like).log()
-    return log_w.reshape((count,) + (1,) * (like.dim() - 1))
+        log_w = weights.to(flat_means).log()
+    return flat_means, flat_vars, log_w.reshape((count,) + (1,) * (flat_means.dim() - 1))
 
 
 def mixture_nll(
@@ -127,12 +130,11 @@ def mixture_nll(
     weights: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """Exact negative log-likelihood of `target` (..., K) per component k: logsumexp over N*M."""
-    flat_means = means.flatten(0, 1)
-    flat_vars = variances.flatten(0, 1)
+    flat_means, flat_vars, log_w = _flatten(means, variances, weights)
     log_prob = -0.5 * (
         math.log(2 * math.pi) + flat_vars.log() + (target - flat_means).pow(2) / flat_vars
     )
-    return -torch.logsumexp(log_prob + _log_weights(len(flat_means), weights, flat_means), dim=0)
+    return -torch.logsumexp(log_prob + log_w, dim=0)
 
 
 def mixture_cdf(
@@ -142,11 +144,9 @@ def mixture_cdf(
     weights: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """P(Y <= target) under the mixture, per component: the probability integral transform."""
-    flat_means = means.flatten(0, 1)
-    std = variances.flatten(0, 1).sqrt()
-    w = _log_weights(len(flat_means), weights, flat_means).exp()
-    normal = torch.distributions.Normal(flat_means, std)
-    return (w * normal.cdf(target.expand_as(flat_means))).sum(dim=0)
+    flat_means, flat_vars, log_w = _flatten(means, variances, weights)
+    normal = torch.distributions.Normal(flat_means, flat_vars.sqrt())
+    return (log_w.exp() * normal.cdf(target.expand_as(flat_means))).sum(dim=0)
 
 
 def _abs_moment(m: torch.Tensor, var: torch.Tensor) -> torch.Tensor:
@@ -168,9 +168,8 @@ def mixture_crps(
     Both expectations are sums of E|N(m, v)| over components (and pairs of components);
     the pairwise term costs C^2 per value, so callers chunk large batches.
     """
-    flat_means = means.flatten(0, 1)  # (C, ..., K)
-    flat_vars = variances.flatten(0, 1)
-    w = _log_weights(len(flat_means), weights, flat_means).exp()
+    flat_means, flat_vars, log_w = _flatten(means, variances, weights)
+    w = log_w.exp()
     to_target = (w * _abs_moment(target - flat_means, flat_vars)).sum(dim=0)
     pair_m = flat_means.unsqueeze(0) - flat_means.unsqueeze(1)
     pair_v = flat_vars.unsqueeze(0) + flat_vars.unsqueeze(1)

@@ -1,0 +1,2 @@
+# `make report`: one self-contained HTML page of the scale's latest results in MLflow.
+path: reports/${scale.name}/report.html

@@ -1,0 +1,302 @@
+"""`make report`: one self-contained HTML page of a scale's latest results, from MLflow.
+
+Everything comes from the store (no recomputation): the latest top-level eval run (Table 1
+beside the paper's, trajectories, uncertainty along the flights), the latest sweep per swept
+key (samples, members, propagation, action rule, ...), the latest uncertainty run
+(calibration and OoD figures), the training runs' final metrics and the latest benchmark
+table. Figures are embedded as base64 PNG, so the file can be mailed or archived alone.
+The page goes to report.path and is logged as an artifact of a `stage=report` run.
+
+Usage: python -m pipeline.report [scale=smoke]
+"""
+
+from __future__ import annotations
+
+import base64
+import datetime
+import html
+import os
+import tempfile
+from pathlib import Path
+
+import mlflow
+from mlflow.entities import Run
+from omegaconf import DictConfig
+
+from pipeline import cli, tracking
+from pipeline.config import ensure_writable_dir, load_config, project_path
+from pipeline.errors import StageInputError
+
+STYLE = """
+body { font-family: system-ui, sans-serif; max-width: 1100px; margin: 2em auto; color: #222; }
+table { border-collapse: collapse; margin: 0.6em 0; font-size: 0.85em; }
+th, td { border: 1px solid #bbb; padding: 0.25em 0.6em; text-align: right; }
+th { background: #eee; } td:first-child, th:first-child { text-align: left; }
+img { max-width: 100%; border: 1px solid #ddd; margin: 0.4em 0; }
+.note { color: #666; font-size: 0.85em; }
+"""
+
+
+def top_level_runs(cfg: DictConfig, stage: str, limit: int = 50) -> list[Run]:
+    """Finished runs of `stage` at this scale that are not nested in another run, newest first.
+
+    Sweeps nest eval runs inside themselves; those are not the stage's own results.
+    """
+    experiment_id = tracking.setup(cfg)
+    runs = mlflow.search_runs(
+        [experiment_id],
+        filter_string=(
+            f"tags.stage = '{stage}' and tags.scale = '{cfg.scale.name}' "
+            "and attributes.status = 'FINISHED'"
+        ),
+        order_by=["attributes.start_time DESC"],
+        max_results=1000,
+        output_format="list",
+    )
+    return [r for r in runs if "mlflow.parentRunId" not in r.data.tags][:limit]
+
+
+def children(run: Run) -> list[Run]:
+    return mlflow.search_runs(
+        [run.info.experiment_id],
+        filter_string=f"tags.mlflow.parentRunId = '{run.info.run_id}'",
+        order_by=["attributes.start_time ASC"],
+        output_format="list",
+    )
+
+
+class Page:
+    """Collects HTML parts; artifacts are read from the store into a scratch directory."""
+
+    def __init__(self, scratch: Path):
+        self.parts: list[str] = []
+        self.scratch = scratch
+
+    def add(self, text: str) -> None:
+        self.parts.append(text)
+
+    def heading(self, text: str, level: int = 2) -> None:
+        self.add(f"<h{level}>{html.escape(text)}</h{level}>")
+
+    def note(self, text: str) -> None:
+        self.add(f'<p class="note">{html.escape(text)}</p>')
+
+    def artifact(self, run: Run, path: str) -> Path | None:
+        names = {a.path for a in mlflow.MlflowClient().list_artifacts(run.info.run_id)}
+        folder = path.rsplit("/", 1)[0] if "/" in path else None
+        if folder:
+            names |= {a.path for a in mlflow.MlflowClient().list_artifacts(run.info.run_id, folder)}
+        if path not in names:
+            return None
+        return Path(
+            mlflow.artifacts.download_artifacts(
+                run_id=run.info.run_id, artifact_path=path, dst_path=str(self.scratch)
+            )
+        )
+
+    def figure(self, run: Run, path: str, caption: str) -> None:
+        local = self.artifact(run, path)
+        if local is None:
+            self.note(f"(figure {path} not in run {run.info.run_id})")
+            return
+        data = base64.b64encode(local.read_bytes()).decode()
+        self.add(
+            f'<figure><img alt="{html.escape(caption)}" src="data:image/png;base64,{data}">'
+            f"<figcaption class=note>{html.escape(caption)}</figcaption></figure>"
+        )
+
+    def markdown_table(self, run: Run, path: str) -> None:
+        local = self.artifact(run, path)
+        if local is None:
+            self.note(f"(table {path} not in run {run.info.run_id})")
+            return
+        self.add(markdown_table_html(local.read_text()))
+
+    def table(self, header: list[str], rows: list[list[str]]) -> None:
+        self.add(html_table(header, rows))
+
+    def metrics_table(self, run: Run) -> None:
+        metrics = sorted(run.data.metrics.items())
+        self.table(["metric", "value"], [[k, f"{v:.4g}"] for k, v in metrics])
+
+    def render(self, title: str) -> str:
+        body = "\n".join(self.parts)
+        return (
+            f"<!doctype html><html><head><meta charset='utf-8'><title>{html.escape(title)}"
+            f"</title><style>{STYLE}</style></head><body>{body}</body></html>\n"
+        )
+
+
+def html_table(header: list[str], rows: list[list[str]]) -> str:
+    head = "".join(f"<th>{html.escape(h)}</th>" for h in header)
+    body = "".join(
+        "<tr>" + "".join(f"<td>{html.escape(str(c))}</td>" for c in row) + "</tr>" for row in rows
+    )
+    return f"<table><tr>{head}</tr>{body}</table>"
+
+
+def markdown_table_html(markdown: str) -> str:
+    """A pipe table (header, separator, rows) as an HTML table."""
+    lines = [line.strip() for line in markdown.strip().splitlines() if line.strip()]
+    cells = [[c.strip() for c in line.strip("|").split("|")] for line in lines]
+    return html_table(cells[0], cells[2:])
+
+
+def run_label(run: Run) -> str:
+    started = datetime.datetime.fromtimestamp(run.info.start_time / 1000, datetime.UTC)
+    commit = run.data.tags.get("git_commit", "unknown")[:12]
+    return f"run {run.info.run_id} ({started:%Y-%m-%d %H:%M} UTC, commit {commit})"
+
+
+def section_table1(page: Page, run: Run) -> None:
+    page.heading("Closed loop: gates traversed of 32 (the paper's Table 1)")
+    page.note(f"From eval {run_label(run)}. Ours: mean ± 95% Student-t interval over flights.")
+    page.markdown_table(run, "table1.md")
+    page.figure(run, "gates_by_level.png", "Gates by noise level, mean ± 95% CI")
+    page.figure(run, "trajectories.png", "First track of every level, top-down")
+    page.heading("Uncertainty along the flights", 3)
+    page.figure(
+        run,
+        "uncertainty_timeline.png",
+        "Uncertainty score (mean std over command components, normalised units) along the "
+        "first flight per level; grey: gate passes, red cross: failure",
+    )
+    rows = []
+    for child in children(run):
+        m, p = child.data.metrics, child.data.params
+        if p.get("model") == "expert":  # privileged state, no predictive distribution
+            continue
+        rows.append(
+            [
+                p.get("model", "?"),
+                f"({p.get('radius_noise')}, {p.get('height_noise')})",
+                *(
+                    f"{m[k]:.2f}" if k in m else "-"
+                    for k in (
+                        "pred_std_total",
+                        "pred_std_epistemic",
+                        "pred_std_input",
+                        "failure_auroc_total",
+                        "failure_auroc_epistemic",
+                        "failure_auroc_input",
+                    )
+                ),
+            ]
+        )
+    page.note(
+        "Mean predicted std per step (physical units, over components) and the AUROC of the "
+        "score in the last eval.failure_window_s before each failure against all other steps "
+        "(0.5 = no warning; '-' = no failure or a constant score)."
+    )
+    page.table(
+        [
+            "model",
+            "level",
+            "std total",
+            "std epistemic",
+            "std input",
+            "failure AUROC total",
+            "failure AUROC epistemic",
+            "failure AUROC input",
+        ],
+        rows,
+    )
+
+
+def section_sweeps(page: Page, cfg: DictConfig) -> None:
+    page.heading("Sweeps (closed loop, mean ± 95% CI)")
+    latest: dict[str, Run] = {}
+    for run in top_level_runs(cfg, "sweep"):
+        latest.setdefault(run.data.tags.get("swept_keys", "?"), run)
+    if not latest:
+        page.note(
+            "No sweep at this scale yet: python -m pipeline.sweep --param samples=1,3,5 "
+            "(also policy.propagation=mc,unscented,mean and policy.action=mean,mode)."
+        )
+    for keys, run in latest.items():
+        page.heading(f"Swept: {keys}", 3)
+        page.note(f"From sweep {run_label(run)}; grid {run.data.params.get('sweep.grid', '?')}.")
+        page.markdown_table(run, "sweep_summary.md")
+        page.figure(run, "sweep_gates.png", f"Gates against {keys}")
+
+
+def section_uncertainty(page: Page, cfg: DictConfig) -> None:
+    page.heading("Quality of the predictive uncertainty (labelled frames)")
+    runs = top_level_runs(cfg, "uncertainty", limit=1)
+    if not runs:
+        page.note("Not run at this scale yet: python -m pipeline.uncertainty (part of make eval).")
+        return
+    run = runs[0]
+    page.note(
+        f"From uncertainty {run_label(run)}. Mean over command components, physical units; "
+        "nominal = the policy set's validation episodes, heldout-RN-HN = expert flights on "
+        "noisy tracks; AUROC separates nominal from that level's frames."
+    )
+    page.markdown_table(run, "uncertainty.md")
+    page.figure(run, "reliability.png", "Reliability diagrams of the PIT (diagonal = calibrated)")
+    page.figure(run, "ood_roc.png", "ROC of nominal vs noisy-track frames, per score")
+
+
+def section_training(page: Page, cfg: DictConfig) -> None:
+    page.heading("Training (final metrics)")
+    latest: dict[str, Run] = {}
+    for stage in ("train-vae", "train-ensemble"):
+        for run in top_level_runs(cfg, stage, limit=1000):
+            latest.setdefault(f"{stage}: {run.data.tags.get('policy', 'cm-vae')}", run)
+    if not latest:
+        page.note("No training run at this scale yet: make train-vae train-ensemble.")
+    for name, run in latest.items():
+        page.heading(name, 3)
+        page.note(run_label(run))
+        page.metrics_table(run)
+
+
+def section_bench(page: Page, cfg: DictConfig) -> None:
+    page.heading("Benchmarks (make bench)")
+    runs = top_level_runs(cfg, "bench", limit=1)
+    if not runs:
+        page.note("No benchmark run at this scale yet: make bench.")
+        return
+    page.note(f"From bench {run_label(runs[0])}; ratios of two variants in one run, medians.")
+    if page.artifact(runs[0], "bench.md") is not None:
+        page.markdown_table(runs[0], "bench.md")
+    else:  # a run from before bench.md was logged
+        page.metrics_table(runs[0])
+
+
+def main(overrides: list[str]) -> Path:
+    """Build the report of a scale from its latest runs; returns the HTML path."""
+    cfg = load_config(overrides)
+    out = project_path(cfg.report.path)
+    ensure_writable_dir(out.parent)
+    evals = top_level_runs(cfg, "eval", limit=1)
+    if not evals:
+        raise StageInputError(
+            f"no finished eval run at scale {cfg.scale.name!r}; "
+            f"run `make eval SCALE={cfg.scale.name}`"
+        )
+    with tempfile.TemporaryDirectory() as tmp:
+        page = Page(Path(tmp))
+        title = f"Uncertainty-aware drone racing: results at scale {cfg.scale.name}"
+        page.heading(title, 1)
+        page.note(
+            f"Built {datetime.datetime.now(datetime.UTC):%Y-%m-%d %H:%M} UTC from the MLflow "
+            f"store {tracking.tracking_uri(cfg)}; every number below is read from a logged run."
+        )
+        section_table1(page, evals[0])
+        section_sweeps(page, cfg)
+        section_uncertainty(page, cfg)
+        section_training(page, cfg)
+        section_bench(page, cfg)
+        partial = out.with_name(out.name + ".tmp")
+        partial.write_text(page.render(title))
+        os.replace(partial, out)
+    with tracking.stage_run(cfg, "report"):
+        mlflow.log_param("report.source_eval_run_id", evals[0].info.run_id)
+        mlflow.log_artifact(str(out))
+    print(f"report: {out}")
+    return out
+
+
+if __name__ == "__main__":
+    cli.run(main)

@@ -1,0 +1,62 @@
+"""`make report` at smoke scale: built from the real smoke store after eval and uncertainty."""
+
+import base64
+import re
+
+import mlflow
+import pytest
+
+from pipeline import eval as evaluate
+from pipeline import report, sweep, uncertainty
+from pipeline.errors import StageInputError
+from tests.conftest import tracking_uri
+
+
+@pytest.fixture(scope="module")
+def built(smoke_models, tmp_path_factory):
+    out = tmp_path_factory.mktemp("report") / "report.html"
+    overrides = [*smoke_models["overrides"], f"report.path={out}"]
+    with tracking_uri(smoke_models["uri"]):
+        evaluate.main([*overrides, "eval.models=[expert,BC,BCE-UI5]"])
+        sweep.main(["--param", "policy.action=mean,mode", *overrides, "eval.models=[BCE-UI5]"])
+        uncertainty.main([*overrides, "uncertainty.propagations=[mc,mean]"])
+        path = report.main(overrides)
+    return {**smoke_models, "path": path, "html": path.read_text()}
+
+
+def test_report_holds_every_section_with_embedded_figures(built):
+    page = built["html"]
+    assert built["path"].exists() and not built["path"].with_name("report.html.tmp").exists()
+    for title in (
+        "the paper&#x27;s Table 1",
+        "Uncertainty along the flights",
+        "Swept: policy.action",
+        "Quality of the predictive uncertainty",
+        "train-ensemble: ensemble",
+        "Benchmarks",
+    ):
+        assert title in page, title
+    assert "<td>BCE-UI5</td>" in page and "paper (1.5,2.5)" in page
+    images = re.findall(r'src="data:image/png;base64,([^"]+)"', page)
+    # gates, trajectories, timeline, sweep, reliability, ROC
+    assert len(images) >= 6
+    assert all(base64.b64decode(data)[:4] == b"\x89PNG" for data in images)
+    assert 'src="http' not in page and "<script" not in page  # self-contained, static
+
+
+def test_report_is_a_report_run_artifact(built):
+    mlflow.set_tracking_uri(built["uri"])
+    runs = mlflow.search_runs(
+        experiment_names=["drone-racing"],
+        filter_string="tags.stage = 'report'",
+        output_format="list",
+    )
+    assert len(runs) == 1 and runs[0].info.status == "FINISHED"
+    text = mlflow.artifacts.load_text(f"runs:/{runs[0].info.run_id}/report.html")
+    assert text == built["html"]
+
+
+def test_no_eval_run_names_make_eval(mlflow_store, tmp_path):
+    with pytest.raises(StageInputError, match="run `make eval SCALE=smoke`"):
+        report.main(["scale=smoke", f"report.path={tmp_path / 'r.html'}"])
+    assert not (tmp_path / "r.html").exists()
