@@ -97,16 +97,18 @@ def run(plain: dict, repeats: int = 3) -> dict[str, Any]:
         },
     }
     units.init_worker(plain)
-    units.policy_episode(10**6)  # numba compilation outside the timings
+    policy = plain["collect"]["policy"]
+    flights = units.EpisodeSet("policy", policy["radius_noise"], policy["height_noise"])
+    units.policy_episode((flights, 10**6))  # numba compilation outside the timings
     raw_fps = raw_camera_rate(plain, 400)
     perception_fps = _median_rate(lambda: len(units.perception_shard(0)["images"]), repeats)
     hz = plain["sim"]["policy_hz"]
     policy_sim = _median_rate(
-        lambda: len(units.policy_episode(0)["arrays"]["images"]) / hz, repeats
+        lambda: len(units.policy_episode((flights, 0))["arrays"]["images"]) / hz, repeats
     )
     physics_sim = raw_physics_rate(1200)
     shards = list(range(8))
-    episodes = list(range(6))
+    episodes = [(flights, i) for i in range(6)]
     per_one = pool_rate(plain, units.perception_shard, shards, 1, lambda r: len(r["images"]))
     per_two = pool_rate(plain, units.perception_shard, shards, 2, lambda r: len(r["images"]))
     pol_one = pool_rate(
