@@ -74,7 +74,7 @@ class Prediction:
     means: torch.Tensor  # (C, F, K), C = latent points x members
     variances: torch.Tensor  # (C, F, K)
     weights: torch.Tensor | None  # (C,) component weights; None = equal
-    mean: torch.Tensor  # (F, K) mixture mean
+    mean: torch.Tensor  # (F, K) mixture mean, the command of the `mean` action rule
     std: dict[str, torch.Tensor]  # total / aleatoric / epistemic / input -> (F, K)
 
 
@@ -125,7 +125,7 @@ def predict(
     policy: PredictivePolicy, images: np.ndarray, batch: int, commands: RangeNormaliser
 ) -> Prediction:
     """The predictive mixture of every frame, in batches of the closed-loop call."""
-    means, variances, parts = [], [], []
+    means, variances, parts, mixture_means = [], [], [], []
     weights = None
     scale = commands.scale()
     for start in range(0, len(images), batch):
@@ -134,18 +134,17 @@ def predict(
         moments = mixture_moments(mean, var, wm, wc)
         weights = component_weights(wm, mean.shape[1])
         means.append(commands.denormalise(mean.flatten(0, 1)))
+        mixture_means.append(commands.denormalise(moments.mean))
         variances.append(var.flatten(0, 1).clamp_min(1e-12) * scale**2)
         parts.append(
             torch.stack([moments.variance, moments.aleatoric, moments.epistemic, moments.input])
         )
     stacked = torch.cat(parts, dim=1).clamp_min(0).sqrt() * scale  # (4, F, K), physical
-    all_means = torch.cat(means, dim=1)
-    w = torch.full((all_means.shape[0],), 1.0 / all_means.shape[0]) if weights is None else weights
     return Prediction(
-        means=all_means,
+        means=torch.cat(means, dim=1),
         variances=torch.cat(variances, dim=1),
         weights=weights,
-        mean=(w[:, None, None] * all_means).sum(dim=0),
+        mean=torch.cat(mixture_means),
         std=dict(zip(("total", "aleatoric", "epistemic", "input"), stacked)),
     )
 
