@@ -8,7 +8,7 @@ STAMP := $(VENV)/.installed-stamp
 
 .DEFAULT_GOAL := help
 UI_PORT ?= 5000
-.PHONY: help setup all collect train-vae train-ensemble eval compare report sweep fly ui test bench lint clean-data
+.PHONY: help setup all collect train-vae train-ensemble eval study dagger compare report sweep fly ui test bench lint clean-data
 
 help: ## list the targets
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  make %-16s %s\n", $$1, $$2}'
@@ -23,7 +23,7 @@ $(STAMP): pyproject.toml
 
 setup: $(STAMP) ## create .venv and install the package with its test extras
 
-all: collect train-vae train-ensemble eval compare report ## run every stage in order at SCALE
+all: collect train-vae train-ensemble dagger eval compare report ## run every stage in order at SCALE
 
 collect: setup ## perception, policy and held-out datasets -> datasets/$(SCALE)/
 	$(PY) -m pipeline.collect scale=$(SCALE) $(ARGS)
@@ -37,6 +37,12 @@ train-ensemble: setup ## BC baseline + policy ensemble on the frozen encoder -> 
 eval: setup ## Table 1 (closed-loop flights) and the uncertainty-quality scores
 	$(PY) -m pipeline.eval scale=$(SCALE) $(ARGS)
 	$(PY) -m pipeline.uncertainty scale=$(SCALE) $(ARGS)
+
+dagger: setup ## on-policy rounds: fly the policies, expert labels, retrain on policy + dagger.h5
+	$(PY) -m pipeline.dagger scale=$(SCALE) $(ARGS)
+
+study: setup ## powered Table 1: study.seeds trainings x study.tracks tracks, paired intervals (not in make all)
+	$(PY) -m pipeline.study scale=$(SCALE) $(ARGS)
 
 compare: setup ## closed-loop sweeps of policy.propagation and policy.action (BCE-UI5)
 	$(PY) -m pipeline.sweep --param policy.propagation=mc,unscented,mean \

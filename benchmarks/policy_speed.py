@@ -17,7 +17,13 @@ from pipeline.errors import StageInputError
 from pipeline.models.cmvae import CMVAE
 from pipeline.models.mixture import mixture_moments
 from pipeline.models.policies import PolicyEnsemble, bc_mlp
-from pipeline.models.predictive import STD_KEYS, ModelSpec, PredictivePolicy, policy_for
+from pipeline.models.predictive import (
+    LATENT,
+    STD_KEYS,
+    ModelSpec,
+    PredictivePolicy,
+    policy_for,
+)
 from pipeline.sim.env import DroneRacingEnv
 from pipeline.sim.rollout import fly
 from pipeline.train_ensemble import build_head
@@ -143,14 +149,15 @@ def gates_per_policy_ms(cfg: DictConfig) -> dict[str, float]:
     Needs `make train-ensemble` at this scale; without trained models it returns nothing.
     """
     try:
-        encoder_payload, heads, _ = evaluation.load_trained(cfg)
+        specs = {"BCE": ModelSpec("BCE", "ensemble", 1, cfg.eval.members)}
+        encoder_payload, heads, _ = evaluation.load_trained(cfg, specs)
     except StageInputError as error:
         print(f"gates per policy ms: skipped ({error})")
         return {}
     plain = as_dict(cfg)
     torch.set_num_threads(1)
     encoder = cmvae_from_payload(encoder_payload)
-    head = build_head(heads["ensemble"])
+    head = build_head(heads[("ensemble", LATENT, 0)])
     norm = RangeNormaliser.from_cfg(plain["normalisation"]["commands"])
     job = evaluation.make_jobs(["BCE"], [cfg.eval.levels[0]], 1, 1, cfg.eval.seed)[0]
     env = DroneRacingEnv(plain)

@@ -13,7 +13,7 @@ from pathlib import Path
 import mlflow
 from omegaconf import OmegaConf
 
-from benchmarks import collect_speed, policy_speed, training_speed
+from benchmarks import collect_speed, policy_speed, response, training_speed
 from pipeline import cli, evaluation, tracking
 from pipeline.config import as_dict, load_config
 
@@ -27,6 +27,7 @@ GOALS = {  # metric: (goal, higher is better)
     "ensemble_vectorised_speedup": (3.5, True),
     "ui5_vs_ui1": (1.2, False),
     "head_naive_vs_batched_ui5": (10.0, True),
+    "step_vy_rise63_stock_vs_tuned": (2.0, True),
 }
 
 
@@ -45,7 +46,8 @@ def main(overrides: list[str]) -> dict[str, float]:
     cfg = load_config(overrides)
     plain = as_dict(cfg)
     with tracking.stage_run(cfg, "bench"):
-        results = collect_speed.run(plain)
+        results = response.run(plain)
+        results.update(collect_speed.run(plain))
         results.update(
             training_speed.vae(
                 OmegaConf.to_container(cfg.vae), OmegaConf.to_container(cfg.normalisation.gate_pose)

@@ -10,6 +10,8 @@ defaults:
   - vae: cmvae
   - policy: ensemble
   - eval: paper
+  - study: powered
+  - dagger: base
   - uncertainty: quality
   - report: html
   - tracking: mlflow

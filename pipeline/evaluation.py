@@ -1,31 +1,44 @@
 """Closed-loop evaluation: flights of named models on seeded noisy tracks, in worker processes.
 
-A job is (model, level, track, trial). Tracks and episode seeds depend on (level, track, trial)
-only, so every model flies the same tracks with the same motor noise. Workers hold one TorchRL
+A job is (model, policy seed, level, track, trial). Tracks and episode seeds depend on (level,
+track, trial) only, so every model (and every training seed of it) flies the same tracks with
+the same motor noise; the expert flies each once. Workers hold one TorchRL
 environment and the trained networks; torch runs single-threaded in each so two workers fill
 two cores without oversubscription.
 """
 
 from __future__ import annotations
 
+import csv
 import math
 import multiprocessing
+import tempfile
+import time
 from collections import defaultdict
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import mlflow
 import numpy as np
 import torch
-from omegaconf import DictConfig
-from scipy import stats
+from omegaconf import DictConfig, OmegaConf
+from tqdm import tqdm
 
+from pipeline import stats, tracking
+from pipeline.config import ConfigError, as_dict
 from pipeline.data.normalisation import RangeNormaliser
+from pipeline.models.inputs import inputs_tag
 from pipeline.models.predictive import (
+    ACTIONS,
+    LATENT,
+    PROPAGATIONS,
     STD_KEYS,
     ModelSpec,
     as_tensordict_policy,
+    ladder_models,
+    paper_models,
     policy_for,
     uncertainty_score,
 )
@@ -34,9 +47,12 @@ from pipeline.models.store import find_run, load_weights
 from pipeline.plotting import plt, save
 from pipeline.seeding import derive_seed
 from pipeline.sim.env import DroneRacingEnv, expert_policy
+from pipeline.sim.factory import build_track
+from pipeline.sim.plots import plot_flights
 from pipeline.sim.rollout import fly
+from pipeline.sim.track import validate_noise
 from pipeline.sim.world import Ending
-from pipeline.train_ensemble import build_head, load_policy_payloads
+from pipeline.train_ensemble import build_head, load_policy_payload
 from pipeline.train_vae import WEIGHTS_NAME, cmvae_from_payload
 
 EXPERT = "expert"
@@ -45,6 +61,7 @@ EXPERT = "expert"
 @dataclass(frozen=True)
 class Job:
     model: str
+    seed: int  # index of the training seed of the model's networks (0 for the expert)
     level: int
     radius_noise: float
     height_noise: float
@@ -52,47 +69,68 @@ class Job:
     trial: int
     track_seed: int
     episode_seed: int
+    record: bool = False  # also return the visited frames, labelled by the expert (DAgger)
 
 
 def make_jobs(
-    models: Sequence[str], levels: Sequence[Sequence[float]], tracks: int, trials: int, seed: int
+    models: Sequence[str],
+    levels: Sequence[Sequence[float]],
+    tracks: int,
+    trials: int,
+    seed: int,
+    policy_seeds: int = 1,
 ) -> list[Job]:
     jobs = []
     for level, (rn, hn) in enumerate(levels):
         for k in range(tracks):
             for t in range(trials):
                 for model in models:
-                    jobs.append(
-                        Job(
-                            model,
-                            level,
-                            float(rn),
-                            float(hn),
-                            k,
-                            t,
-                            derive_seed(seed, "track", level, k),
-                            derive_seed(seed, "episode", level, k, t),
+                    for s in range(1 if model == EXPERT else policy_seeds):
+                        jobs.append(
+                            Job(
+                                model,
+                                s,
+                                level,
+                                float(rn),
+                                float(hn),
+                                k,
+                                t,
+                                derive_seed(seed, "track", level, k),
+                                derive_seed(seed, "episode", level, k, t),
+                            )
                         )
-                    )
     return jobs
 
 
-def load_trained(cfg: DictConfig) -> tuple[dict, dict[str, dict], dict[str, str]]:
-    """(encoder payload, {head kind: payload}, lineage params) of the runs `eval` names.
+HeadKey = tuple[str, tuple[str, ...]]  # (head kind, policy inputs) of a trained network
 
-    Explicit run ids (vae_run_id, eval.bc_run_id, eval.ensemble_run_id) win; otherwise the
-    latest finished runs of the scale. A missing run says which make target produces it.
+
+def load_trained(
+    cfg: DictConfig,
+    specs: dict[str, ModelSpec],
+    run_ids: Sequence[dict[HeadKey, str | None]] | None = None,
+) -> tuple[dict, dict[tuple[str, tuple[str, ...], int], dict], dict[str, str]]:
+    """(encoder payload, {(kind, inputs, seed index): payload}, lineage params) for `specs`.
+
+    `run_ids` holds one {(kind, inputs): run id} per training seed; the default is eval's own
+    (eval.bc_run_id and eval.ensemble_run_id for the latent heads). A head without an id is
+    the latest finished run of its kind and inputs; a missing run names the make target.
     """
     vae_run = find_run(cfg, "train-vae", cfg.vae_run_id, "make train-vae")
     encoder_payload = load_weights(vae_run.info.run_id, WEIGHTS_NAME)
-    payloads = load_policy_payloads(
-        cfg, {"bc": cfg.eval.bc_run_id, "ensemble": cfg.eval.ensemble_run_id}
-    )
-    heads = {kind: payload for kind, (_, payload) in payloads.items()}
-    lineage = {
-        "lineage.vae_run_id": vae_run.info.run_id,
-        **{f"lineage.{kind}_run_id": run_id for kind, (run_id, _) in payloads.items()},
-    }
+    if run_ids is None:
+        run_ids = [
+            {("bc", LATENT): cfg.eval.bc_run_id, ("ensemble", LATENT): cfg.eval.ensemble_run_id}
+        ]
+    needed = sorted({(spec.head, spec.inputs) for spec in specs.values()})
+    heads, lineage = {}, {"lineage.vae_run_id": vae_run.info.run_id}
+    for index, ids in enumerate(run_ids):
+        for kind, inputs in needed:
+            run_id, payload = load_policy_payload(cfg, kind, inputs, ids.get((kind, inputs)))
+            heads[(kind, inputs, index)] = payload
+            name = kind if inputs == LATENT else f"{kind}_{inputs_tag(inputs).replace('+', '_')}"
+            suffix = "" if len(run_ids) == 1 else f"_seed{index}"
+            lineage[f"lineage.{name}_run_id{suffix}"] = run_id
     return encoder_payload, heads, lineage
 
 
@@ -100,26 +138,41 @@ _WORKER: dict[str, Any] = {}
 
 
 def init_worker(
-    plain: dict, encoder_payload: dict | None, heads: dict[str, dict], specs: dict[str, ModelSpec]
+    plain: dict,
+    encoder_payload: dict | None,
+    heads: dict[tuple[str, tuple[str, ...], int], dict],
+    specs: dict[str, ModelSpec],
 ) -> None:
     torch.set_num_threads(1)
     _WORKER["env"] = DroneRacingEnv(plain)
-    policies: dict[str, Any] = {EXPERT: expert_policy()}
+    policies: dict[tuple[str, int], Any] = {(EXPERT, 0): expert_policy()}
     if encoder_payload is not None:
         encoder = cmvae_from_payload(encoder_payload)
         norm = RangeNormaliser.from_cfg(plain["normalisation"]["commands"])
+        gate_ranges = RangeNormaliser.from_cfg(plain["normalisation"]["gate_pose"])
         _WORKER["commands"] = norm
-        nets = {kind: build_head(payload) for kind, payload in heads.items()}
+        nets = {key: build_head(payload) for key, payload in heads.items()}
+        seeds = sorted({index for *_, index in heads})
         for name, spec in specs.items():
-            policy = policy_for(encoder, nets[spec.head], spec, norm, plain["policy"])
-            policies[name] = (policy, as_tensordict_policy(policy))
+            for index in seeds:
+                net = nets[(spec.head, spec.inputs, index)]
+                policy = policy_for(
+                    encoder, net, spec, norm, plain["policy"], gate_ranges=gate_ranges
+                )
+                policies[(name, index)] = (policy, as_tensordict_policy(policy))
     _WORKER["policies"] = policies
+
+
+def end_offset(env: DroneRacingEnv, flight) -> np.ndarray:
+    """Where the flight ended relative to the gate it was flying to: (along its normal,
+    lateral, vertical) in metres; negative along = short of the gate plane."""
+    return env.track.gate(flight.gates_passed).local(flight.positions[-1])
 
 
 def run_job(job: Job) -> dict[str, Any]:
     env: DroneRacingEnv = _WORKER["env"]
     env.radius_noise, env.height_noise = job.radius_noise, job.height_noise
-    entry = _WORKER["policies"][job.model]
+    entry = _WORKER["policies"][(job.model, job.seed)]
     if job.model == EXPERT:
         policy = entry
     else:
@@ -136,7 +189,33 @@ def run_job(job: Job) -> dict[str, Any]:
             "gates": td["next", "gates_passed"].squeeze(-1).numpy(),
             **{key: uncertainty_score(td[key], commands).numpy() for key in STD_KEYS},
         }
-    return {"job": job, "flight": flight, "stds": stds, "series": series}
+    out = {
+        "job": job,
+        "flight": flight,
+        "stds": stds,
+        "series": series,
+        "end_offset": end_offset(env, flight),
+    }
+    if job.record:
+        out["frames"] = visited_frames(env, td)
+    return out
+
+
+def visited_frames(env: DroneRacingEnv, td) -> dict[str, np.ndarray]:
+    """Every state a flight visited, in the policy schema: the camera frame, the next-gate
+    pose, the expert's command there (the label) and the command actually flown."""
+    sim = env.cfg["sim"]["command"]
+    executed = np.clip(td["action"].numpy(), sim["low"], sim["high"])
+    n = len(executed)
+    return {
+        "images": td["pixels"].permute(0, 2, 3, 1).numpy(),
+        "gate_pose": td["gate_pose"].numpy(),
+        "commands": td["expert_action"].numpy(),
+        "executed": executed.astype(np.float32),
+        "state": td["vehicle_state"].numpy(),
+        "episode": np.zeros(n, dtype=np.int32),  # set by the caller
+        "step": np.arange(n, dtype=np.int32),
+    }
 
 
 def run_jobs(
@@ -150,15 +229,6 @@ def run_jobs(
     ctx = multiprocessing.get_context("spawn")
     with ctx.Pool(workers, init_worker, (plain, encoder_payload, heads, specs)) as pool:
         yield from pool.imap(run_job, jobs)
-
-
-def mean_ci95(values: Sequence[float]) -> tuple[float, float]:
-    """Mean and the half-width of its 95% Student-t confidence interval (0 for one value)."""
-    x = np.asarray(values, dtype=float)
-    if len(x) < 2:
-        return float(x.mean()), 0.0
-    half = stats.t.ppf(0.975, len(x) - 1) * x.std(ddof=1) / math.sqrt(len(x))
-    return float(x.mean()), float(half)
 
 
 FAILURES = (
@@ -198,27 +268,101 @@ def failure_aurocs(rows: list[dict], window_s: float) -> dict[str, float]:
     return out
 
 
+def comparisons(
+    summary, models: Sequence[str], levels: Sequence[Sequence[float]], pairs
+) -> list[dict[str, Any]]:
+    """Paired differences a - b per level for every pair of `pairs` whose models both flew:
+    the same tracks, trials and training-seed index (`pipeline.stats`)."""
+    rows = []
+    for a, b in pairs:
+        if a not in models or b not in models:
+            continue
+        for level, noise in enumerate(levels):
+            d = stats.paired_difference(
+                summary[(a, level)]["gates_cells"], summary[(b, level)]["gates_cells"]
+            )
+            rows.append(
+                {
+                    "comparison": f"{a} - {b}",
+                    "level": level_name(noise),
+                    "mean": round(d.mean, 3),
+                    "ci_low": round(d.low, 3),
+                    "ci_high": round(d.high, 3),
+                    "p_value": round(d.p_value, 4),
+                }
+            )
+    return rows
+
+
+def comparison_metrics(rows: list[dict[str, Any]]) -> dict[str, float]:
+    out = {}
+    for r in rows:
+        key = "diff_" + r["comparison"].replace(" - ", "_minus_") + "_" + r["level"]
+        key = key.replace("(", "").replace(")", "").replace(",", "_")
+        for field in ("mean", "ci_low", "ci_high", "p_value"):
+            out[f"{key}_{field}"] = r[field]
+    return out
+
+
+def gate_cells(rows: list[dict]) -> np.ndarray:
+    """Gates of one (model, level) as (training seeds, tracks) cells, trials averaged."""
+    seeds = 1 + max(r["job"].seed for r in rows)
+    tracks = 1 + max(r["job"].track for r in rows)
+    total, count = np.zeros((seeds, tracks)), np.zeros((seeds, tracks))
+    for r in rows:
+        total[r["job"].seed, r["job"].track] += r["flight"].gates_passed
+        count[r["job"].seed, r["job"].track] += 1
+    if (count == 0).any():
+        raise ValueError("every (seed, track) cell needs at least one flight")
+    return total / count
+
+
 def summarise(results: list[dict], window_s: float) -> dict[tuple[str, int], dict[str, Any]]:
-    """Per (model, level): the metrics logged to each MLflow child run."""
+    """Per (model, level): the metrics logged to each MLflow child run.
+
+    Gates: the mean and its 95% two-way bootstrap interval over tracks and training seeds
+    (`pipeline.stats`); `gates_cells` keeps the cells for paired comparisons.
+    """
     groups: dict[tuple[str, int], list[dict]] = defaultdict(list)
     for r in results:
         groups[(r["job"].model, r["job"].level)].append(r)
     out = {}
     for key, rows in groups.items():
         flights = [r["flight"] for r in rows]
-        gates_mean, gates_ci = mean_ci95([f.gates_passed for f in flights])
+        cells = gate_cells(rows)
+        gates = stats.bootstrap_interval(cells)
         laps = [f.lap_time_s for f in flights if f.lap_time_s is not None]
         out[key] = {
-            "gates_mean": gates_mean,
-            "gates_ci95": gates_ci,
+            "gates_mean": gates.mean,
+            "gates_ci_low": gates.low,
+            "gates_ci_high": gates.high,
             "crash_rate": float(np.mean([f.crashed for f in flights])),
             "lap_time_s": float(np.mean(laps)) if laps else float("nan"),
             "command_change": float(np.mean([f.command_change for f in flights])),
             **{k: float(np.mean([r["stds"][k] for r in rows])) for k in STD_KEYS},
             **failure_aurocs(rows, window_s),
             "flights": len(flights),
+            "gates_cells": cells,
         }
     return out
+
+
+def metrics_of(summary_entry: dict[str, Any]) -> dict[str, float]:
+    """The numeric metrics of a summary entry (no cells, no NaN), as MLflow logs them."""
+    return {
+        k: float(v)
+        for k, v in summary_entry.items()
+        if k != "gates_cells" and not (isinstance(v, float) and math.isnan(v))
+    }
+
+
+def format_interval(entry: dict[str, Any]) -> str:
+    return f"{entry['gates_mean']:.1f} [{entry['gates_ci_low']:.1f}, {entry['gates_ci_high']:.1f}]"
+
+
+def level_name(level: Sequence[float]) -> str:
+    rn, hn = level
+    return f"({rn:g},{hn:g})"
 
 
 def table_rows(
@@ -226,37 +370,107 @@ def table_rows(
     models: Sequence[str],
     levels: Sequence[Sequence[float]],
     paper: dict[str, Sequence[float]],
-) -> list[dict[str, Any]]:
-    rows = []
+) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
+    """Table 1 as (markdown rows with formatted intervals, CSV rows with numeric columns)."""
+    shown, numeric = [], []
     for model in models:
         row: dict[str, Any] = {"model": model}
-        for level, (rn, hn) in enumerate(levels):
-            s = summary[(model, level)]
-            row[f"ours ({rn:g},{hn:g})"] = f"{s['gates_mean']:.1f} ± {s['gates_ci95']:.1f}"
+        values: dict[str, Any] = {"model": model}
+        for level, noise in enumerate(levels):
+            s, name = summary[(model, level)], level_name(noise)
             reference = paper.get(model)
-            row[f"paper ({rn:g},{hn:g})"] = (
-                f"{reference[level]:g}" if reference is not None and level < len(reference) else "-"
-            )
-        rows.append(row)
-    return rows
+            ref = reference[level] if reference is not None and level < len(reference) else None
+            row[f"ours {name}"] = format_interval(s)
+            row[f"paper {name}"] = "-" if ref is None else f"{ref:g}"
+            values[f"gates_mean {name}"] = round(s["gates_mean"], 4)
+            values[f"gates_ci_low {name}"] = round(s["gates_ci_low"], 4)
+            values[f"gates_ci_high {name}"] = round(s["gates_ci_high"], 4)
+            values[f"paper {name}"] = "" if ref is None else ref
+        shown.append(row)
+        numeric.append(values)
+    return shown, numeric
+
+
+def markdown_table(rows: list[dict[str, Any]]) -> str:
+    columns = list(rows[0])
+    markdown = "| " + " | ".join(columns) + " |\n|" + "---|" * len(columns) + "\n"
+    return markdown + "".join("| " + " | ".join(str(r[c]) for c in columns) + " |\n" for r in rows)
+
+
+def write_csv(rows: list[dict[str, Any]], path: Path) -> Path:
+    """Rows with the same keys through the csv module (quoted where a cell needs it)."""
+    with path.open("w", newline="") as file:
+        writer = csv.DictWriter(file, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    return path
 
 
 def write_table(
-    rows: list[dict[str, Any]], directory: Path, stem: str = "table1"
+    rows: list[dict[str, Any]],
+    directory: Path,
+    stem: str = "table1",
+    csv_rows: list[dict[str, Any]] | None = None,
 ) -> tuple[Path, Path, str]:
-    """<stem>.md and <stem>.csv of rows with the same keys; returns both paths and the markdown."""
-    columns = list(rows[0])
-    markdown = "| " + " | ".join(columns) + " |\n|" + "---|" * len(columns) + "\n"
-    markdown += "".join("| " + " | ".join(str(r[c]) for c in columns) + " |\n" for r in rows)
-    csv = (
-        ",".join(columns)
-        + "\n"
-        + "".join(",".join(str(r[c]) for c in columns) + "\n" for r in rows)
-    )
-    md_path, csv_path = directory / f"{stem}.md", directory / f"{stem}.csv"
+    """<stem>.md of `rows` and <stem>.csv of `csv_rows` (default: the same rows); returns
+    both paths and the markdown."""
+    markdown = markdown_table(rows)
+    md_path = directory / f"{stem}.md"
     md_path.write_text(markdown)
-    csv_path.write_text(csv)
+    csv_path = write_csv(csv_rows or rows, directory / f"{stem}.csv")
     return md_path, csv_path, markdown
+
+
+FLIGHT_COLUMNS = (
+    "model",
+    "seed",
+    "level",
+    "radius_noise",
+    "height_noise",
+    "track",
+    "trial",
+    "track_seed",
+    "episode_seed",
+    "gates_passed",
+    "ending",
+    "crashed",
+    "sim_time_s",
+    "lap_time_s",
+    "command_change",
+    "end_along_m",
+    "end_lateral_m",
+    "end_vertical_m",
+)
+
+
+def flight_rows(results: list[dict]) -> list[dict[str, Any]]:
+    """One row per flight: where and why it ended (`flights.csv`), to study failures later."""
+    rows = []
+    for r in results:
+        job, flight, offset = r["job"], r["flight"], r["end_offset"]
+        rows.append(
+            {
+                "model": job.model,
+                "seed": job.seed,
+                "level": job.level,
+                "radius_noise": job.radius_noise,
+                "height_noise": job.height_noise,
+                "track": job.track,
+                "trial": job.trial,
+                "track_seed": job.track_seed,
+                "episode_seed": job.episode_seed,
+                "gates_passed": flight.gates_passed,
+                "ending": flight.ending,
+                "crashed": int(flight.crashed),
+                "sim_time_s": round(flight.sim_time_s, 3),
+                "lap_time_s": "" if flight.lap_time_s is None else round(flight.lap_time_s, 3),
+                "command_change": round(flight.command_change, 4),
+                "end_along_m": round(float(offset[0]), 3),
+                "end_lateral_m": round(float(offset[1]), 3),
+                "end_vertical_m": round(float(offset[2]), 3),
+            }
+        )
+    return rows
 
 
 def bar_chart(
@@ -265,14 +479,18 @@ def bar_chart(
     fig, ax = plt.subplots(figsize=(7, 3.6))
     width = 0.8 / len(models)
     for i, model in enumerate(models):
-        means = [summary[(model, lv)]["gates_mean"] for lv in range(len(levels))]
-        errors = [summary[(model, lv)]["gates_ci95"] for lv in range(len(levels))]
+        entries = [summary[(model, lv)] for lv in range(len(levels))]
+        means = [e["gates_mean"] for e in entries]
+        errors = [
+            [e["gates_mean"] - e["gates_ci_low"] for e in entries],
+            [e["gates_ci_high"] - e["gates_mean"] for e in entries],
+        ]
         ax.bar(
             np.arange(len(levels)) + i * width, means, width, yerr=errors, capsize=3, label=model
         )
     ax.set_xticks(np.arange(len(levels)) + 0.4 - width / 2)
     ax.set_xticklabels([f"RN={rn:g}, HN={hn:g}" for rn, hn in levels])
-    ax.set_ylabel("gates traversed (of 32), mean ± 95% CI")
+    ax.set_ylabel("gates traversed (of 32), mean, 95% bootstrap CI")
     ax.legend(fontsize=7)
     return save(fig, path, dpi=110)
 
@@ -291,6 +509,7 @@ def uncertainty_timelines(
             and r["job"].level == level
             and r["job"].track == 0
             and r["job"].trial == 0
+            and r["job"].seed == 0
         )
         series, flight = first["series"], first["flight"]
         for key in ("pred_std_total", "pred_std_epistemic", "pred_std_input"):
@@ -309,3 +528,181 @@ def uncertainty_timelines(
         ax.legend(fontsize=6, loc="upper left")
     axes[-1, 0].set_xlabel("time [s]")
     return save(fig, path, dpi=100)
+
+
+def model_specs(cfg: DictConfig) -> dict[str, ModelSpec]:
+    """Learned models named in eval.models, with N and M resolved; checks the names."""
+    known = {**paper_models(cfg.eval.members), **ladder_models(cfg.eval.members)}
+    known["BCE"] = ModelSpec("BCE", "ensemble", cfg.eval.samples, cfg.eval.members)
+    accepted = [EXPERT, *known]
+    unknown = [m for m in cfg.eval.models if m not in accepted]
+    if unknown or not cfg.eval.models:
+        raise ConfigError(f"unknown eval.models {unknown or '[]'}; accepted: {accepted}")
+    return {m: known[m] for m in cfg.eval.models if m != EXPERT}
+
+
+def validate(cfg: DictConfig) -> None:
+    if cfg.policy.propagation not in PROPAGATIONS:
+        raise ConfigError(
+            f"unknown policy.propagation {cfg.policy.propagation!r}; accepted: {list(PROPAGATIONS)}"
+        )
+    if cfg.policy.action not in ACTIONS:
+        raise ConfigError(f"unknown policy.action {cfg.policy.action!r}; accepted: {list(ACTIONS)}")
+    if cfg.eval.samples < 1:
+        raise ConfigError(f"eval.samples must be at least 1, got {cfg.eval.samples}")
+    if not 1 <= cfg.eval.members <= cfg.policy.members:
+        raise ConfigError(
+            f"eval.members must be in 1..{cfg.policy.members} (trained members), "
+            f"got {cfg.eval.members}"
+        )
+    if cfg.eval.failure_window_s <= 0:
+        raise ConfigError(
+            f"eval.failure_window_s must be positive, got {cfg.eval.failure_window_s}"
+        )
+    names = [EXPERT, *paper_models(1), *ladder_models(1), "BCE"]
+    for pair in OmegaConf.to_container(cfg.eval.comparisons):
+        if not (isinstance(pair, list) and len(pair) == 2 and set(pair) <= set(names)):
+            raise ConfigError(
+                f"eval.comparisons holds [model, model] pairs of {names}, got {pair!r}"
+            )
+    for key in ("tracks", "trials", "workers"):
+        if cfg.eval[key] < 1:
+            raise ConfigError(f"eval.{key} must be at least 1, got {cfg.eval[key]}")
+    levels = OmegaConf.to_container(cfg.eval.levels)
+    if not levels:
+        raise ConfigError("eval.levels is empty; give [[radius_noise, height_noise], ...]")
+    for level in levels:
+        if not (
+            isinstance(level, list)
+            and len(level) == 2
+            and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in level)
+        ):
+            raise ConfigError(f"a noise level must be two non-negative numbers, got {level!r}")
+        try:
+            validate_noise(*level)
+        except ValueError as error:
+            raise ConfigError(str(error)) from None
+
+
+@dataclass(frozen=True)
+class EvalResult:
+    run_id: str
+    summary: dict  # (model, level index) -> metrics
+    levels: list  # level index -> (radius_noise, height_noise)
+
+
+@dataclass(frozen=True)
+class Protocol:
+    """Which flights: tracks per level, trials per track, the root seed of the tracks."""
+
+    tracks: int
+    trials: int
+    seed: int
+
+
+def evaluate(
+    cfg: DictConfig,
+    stage: str,
+    protocol: Protocol,
+    run_ids: Sequence[dict[HeadKey, str | None]] | None = None,
+    parent_run_id: str | None = None,
+) -> EvalResult:
+    """Fly eval.models on eval.levels under `protocol`, log run `stage` with one child per
+    (model, level), Table 1, the paired comparisons, flights.csv and figures.
+
+    `run_ids` lists the trained policies of each training seed (default: eval's own runs).
+    """
+    specs = model_specs(cfg)
+    plain = as_dict(cfg)
+    encoder_payload, heads, lineage = None, {}, {}
+    if specs:
+        encoder_payload, heads, lineage = load_trained(cfg, specs, run_ids)
+    seeds = 1 + max((index for *_, index in heads), default=0)
+    models = list(cfg.eval.models)
+    levels = [tuple(level) for level in OmegaConf.to_container(cfg.eval.levels)]
+    jobs = make_jobs(models, levels, protocol.tracks, protocol.trials, protocol.seed, seeds)
+    with tracking.stage_run(cfg, stage, parent_run_id=parent_run_id) as parent:
+        mlflow.log_params({**lineage, "policy_seeds": seeds, "flights_total": len(jobs)})
+        start = time.perf_counter()
+        results = []
+        flights = run_jobs(plain, jobs, cfg.eval.workers, encoder_payload, heads, specs)
+        with tqdm(flights, total=len(jobs), unit="flight", desc=stage, disable=None) as bar:
+            for result in bar:
+                results.append(result)
+                bar.set_postfix_str(f"{result['job'].model} {result['flight'].gates_passed}")
+        seconds = time.perf_counter() - start
+        mlflow.log_metrics({f"{stage}_seconds": seconds, "flights_per_s": len(jobs) / seconds})
+        summary = summarise(results, cfg.eval.failure_window_s)
+        log_children(cfg, stage, parent.info.run_id, summary, models, levels, specs)
+        rows, numeric = table_rows(
+            summary, models, levels, OmegaConf.to_container(cfg.eval.paper_table)
+        )
+        differences = comparisons(summary, models, levels, cfg.eval.comparisons)
+        with tempfile.TemporaryDirectory() as tmp:
+            tmp = Path(tmp)
+            markdown = write_table(rows, tmp, csv_rows=numeric)[2]
+            write_csv(flight_rows(results), tmp / "flights.csv")
+            if differences:
+                markdown_diff = write_table(differences, tmp, "comparisons")[2]
+                mlflow.log_metrics(comparison_metrics(differences))
+            bar_chart(summary, models, levels, tmp / "gates_by_level.png")
+            plot_trajectories(cfg, results, levels, tmp / "trajectories.png")
+            ensembles = [m for m in models if m in specs and specs[m].head == "ensemble"]
+            if ensembles:  # the last named, BCE-UI5 by default
+                uncertainty_timelines(
+                    results, ensembles[-1], levels, tmp / "uncertainty_timeline.png"
+                )
+            for path in sorted(tmp.iterdir()):
+                mlflow.log_artifact(str(path))
+        gates_max = cfg.track.laps * cfg.track.num_gates
+        print(
+            f"\n{stage}: gates traversed of {gates_max}, mean [95% bootstrap CI over tracks and "
+            f"{seeds} training seed(s)], {protocol.tracks} tracks x {protocol.trials} trials per "
+            "level, beside the paper's Table 1 (of 32):\n"
+        )
+        print(markdown)
+        if differences:
+            print("Paired differences (same tracks, same seeds):\n")
+            print(markdown_diff)
+        return EvalResult(parent.info.run_id, summary, levels)
+
+
+def log_children(
+    cfg, stage: str, parent_id: str, summary, models, levels, specs: dict[str, ModelSpec]
+) -> None:
+    for model in models:
+        spec = specs.get(model)
+        for level, (rn, hn) in enumerate(levels):
+            metrics = metrics_of(summary[(model, level)])
+            params = {
+                "propagation": cfg.policy.propagation if spec else "none",
+                "action": cfg.policy.action if spec else "none",
+                "model": model,
+                "samples": spec.samples if spec else 0,
+                "members": spec.members if spec else 0,
+                "radius_noise": rn,
+                "height_noise": hn,
+            }
+            tracking.log_child_run(
+                cfg, parent_id, stage, f"{model} ({rn:g},{hn:g})", params, metrics
+            )
+
+
+def plot_trajectories(cfg, results, levels, path: Path) -> Path:
+    """Each model's flight on the first track (first trial, first seed) of every level."""
+    panels = []
+    for level, (rn, hn) in enumerate(levels):
+        first = [
+            r
+            for r in results
+            if r["job"].level == level
+            and r["job"].track == 0
+            and r["job"].trial == 0
+            and r["job"].seed == 0
+        ]
+        track = build_track(as_dict(cfg), rn, hn, first[0]["job"].track_seed)
+        flights = [
+            (f"{r['job'].model}: {r['flight'].gates_passed}", r["flight"].positions) for r in first
+        ]
+        panels.append((f"RN={rn:g}, HN={hn:g}", track, flights))
+    return plot_flights(panels, cfg.track.gate.opening, path)

@@ -150,9 +150,12 @@ def run_label(run: Run) -> str:
 
 def section_table1(page: Page, run: Run) -> None:
     page.heading("Closed loop: gates traversed of 32 (the paper's Table 1)")
-    page.note(f"From eval {run_label(run)}. Ours: mean ± 95% Student-t interval over flights.")
+    page.note(
+        f"From eval {run_label(run)}. Ours: mean [95% bootstrap interval over tracks and "
+        "training seeds]."
+    )
     page.markdown_table(run, "table1.md")
-    page.figure(run, "gates_by_level.png", "Gates by noise level, mean ± 95% CI")
+    page.figure(run, "gates_by_level.png", "Gates by noise level, mean and 95% bootstrap CI")
     page.figure(run, "trajectories.png", "First track of every level, top-down")
     page.heading("Uncertainty along the flights", 3)
     page.figure(
@@ -204,7 +207,7 @@ def section_table1(page: Page, run: Run) -> None:
 
 
 def section_sweeps(page: Page, cfg: DictConfig) -> None:
-    page.heading("Sweeps (closed loop, mean ± 95% CI)")
+    page.heading("Sweeps (closed loop, mean [95% bootstrap CI])")
     latest: dict[str, Run] = {}
     for run in top_level_runs(cfg, "sweep"):
         latest.setdefault(run.data.tags.get("swept_keys", "?"), run)

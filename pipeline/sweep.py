@@ -84,8 +84,8 @@ def main(argv: list[str]) -> dict:
     combos = [combination_overrides(swept, values, overrides) for values in grid]
     for combo in combos:  # compose and validate every child before opening any run
         cfg = load_config(combo)
-        evaluate.validate(cfg)
-        evaluate.model_specs(cfg)
+        evaluation.validate(cfg)
+        evaluation.model_specs(cfg)
     cfg = load_config(overrides)
     rows = []
     with tracking.stage_run(cfg, "sweep", tags={"swept_keys": ",".join(swept)}) as parent:
@@ -102,7 +102,8 @@ def main(argv: list[str]) -> dict:
                         "model": model,
                         "level": result.levels[level],
                         "gates_mean": s["gates_mean"],
-                        "gates_ci95": s["gates_ci95"],
+                        "gates_ci_low": s["gates_ci_low"],
+                        "gates_ci_high": s["gates_ci_high"],
                         "crash_rate": s["crash_rate"],
                     }
                 )
@@ -125,7 +126,7 @@ def summary_rows(rows: list[dict], keys: list[str]) -> list[dict[str, str]]:
             **{k: str(r[k]) for k in keys},
             "model": r["model"],
             "level": str(list(r["level"])),
-            "gates (mean ± 95% CI)": f"{r['gates_mean']:.1f} ± {r['gates_ci95']:.1f}",
+            "gates (mean [95% CI])": evaluation.format_interval(r),
             "crash rate": f"{r['crash_rate']:.2f}",
         }
         for r in rows
@@ -148,13 +149,16 @@ def sweep_plot(rows: list[dict], keys: list[str], path: Path) -> Path:
         ax.errorbar(
             x,
             [p["gates_mean"] for p in points],
-            yerr=[p["gates_ci95"] for p in points],
+            yerr=[
+                [p["gates_mean"] - p["gates_ci_low"] for p in points],
+                [p["gates_ci_high"] - p["gates_mean"] for p in points],
+            ],
             marker="o",
             capsize=3,
             label=" ".join(map(str, label)),
         )
     ax.set_xlabel(first)
-    ax.set_ylabel("gates traversed, mean ± 95% CI")
+    ax.set_ylabel("gates traversed, mean, 95% bootstrap CI")
     ax.legend(fontsize=6)
     return save(fig, path, dpi=110)
 

@@ -31,9 +31,16 @@ from pipeline.config import (
 )
 from pipeline.data.dataset import images_to_tensor
 from pipeline.data.normalisation import RangeNormaliser
-from pipeline.data.schema import config_hash, content_hash, open_dataset, require_dataset
+from pipeline.data.schema import (
+    combined_hash,
+    config_hash,
+    content_hash,
+    open_dataset,
+    require_dataset,
+)
 from pipeline.models import plots
 from pipeline.models.cmvae import CMVAE
+from pipeline.models.inputs import inputs_tag, policy_inputs, validate_inputs
 from pipeline.models.mixture import mixture_moments
 from pipeline.models.policies import PolicyEnsemble, bc_mlp
 from pipeline.models.policy_module import POLICY_KINDS, PolicyModule, sample_latent
@@ -44,16 +51,45 @@ from pipeline.train_vae import load_cmvae
 WEIGHTS = {"bc": "bc.pt", "ensemble": "ensemble.pt"}
 
 
-def validate(cfg: DictConfig) -> Path:
+def validate(cfg: DictConfig) -> list[Path]:
+    """Checks the settings; returns the policy-kind files to train on (policy.datasets)."""
     policy = cfg.policy
+    try:
+        validate_inputs(policy.inputs)
+    except ValueError as error:
+        raise ConfigError(str(error)) from None
+    kinds = list(policy.kinds)
+    if not kinds or not set(kinds) <= set(POLICY_KINDS) or len(set(kinds)) != len(kinds):
+        raise ConfigError(
+            f"policy.kinds must be distinct names of {list(POLICY_KINDS)}, got {kinds}"
+        )
     require_positive(
         policy, "policy", ("members", "epochs", "bc_epochs", "batch_size", "encode_batch")
     )
     require_fraction(policy.val_fraction, "policy.val_fraction")
+    names = list(policy.datasets)
+    if not names or len(set(names)) != len(names):
+        raise ConfigError(f"policy.datasets must name distinct files, got {names}")
     camera = cfg.sim.camera
-    return require_dataset(
-        project_path(cfg.paths.datasets), "policy", (camera.height, camera.width), cfg.scale.name
-    )
+    size, directory = (camera.height, camera.width), project_path(cfg.paths.datasets)
+    return [require_dataset(directory, "policy", size, cfg.scale.name, name) for name in names]
+
+
+EPISODE_STRIDE = 1_000_000  # episode ids of file k are offset by k * stride: unique across files
+
+
+def read_policy_files(
+    paths: list[Path], names: tuple[str, ...]
+) -> tuple[dict[str, torch.Tensor], np.ndarray]:
+    """`names` columns of every file concatenated, and episode ids unique across the files."""
+    parts: dict[str, list[torch.Tensor]] = {name: [] for name in names}
+    episodes = []
+    for index, path in enumerate(paths):
+        with open_dataset(path, "policy") as file:
+            for name in names:
+                parts[name].append(torch.from_numpy(file[name][:]))
+            episodes.append(file["episode"][:].astype(np.int64) + index * EPISODE_STRIDE)
+    return {k: torch.cat(v) for k, v in parts.items()}, np.concatenate(episodes)
 
 
 @torch.no_grad()
@@ -86,10 +122,12 @@ def episode_split(
     return np.flatnonzero(~is_val), np.flatnonzero(is_val)
 
 
-def main(overrides: list[str]) -> dict[str, str]:
-    """Train the BC baseline and the ensemble; returns {kind: MLflow run id}."""
+def main(overrides: list[str], parent_run_id: str | None = None) -> dict[str, str]:
+    """Train the BC baseline and the ensemble; returns {kind: MLflow run id}.
+
+    `parent_run_id` nests the training runs under another stage's run (make dagger)."""
     cfg = load_config(overrides)
-    path = validate(cfg)
+    paths = validate(cfg)
     encoder, vae_run_id = load_cmvae(cfg, cfg.vae_run_id)
     if encoder.latent_dim != cfg.vae.latent_dim:
         raise ConfigError(
@@ -97,26 +135,32 @@ def main(overrides: list[str]) -> dict[str, str]:
             f"vae.latent_dim={cfg.vae.latent_dim}; retrain it (make train-vae) or fix the config"
         )
     encoder.requires_grad_(False)
-    data_hash = content_hash(path)
+    hashes = [content_hash(path) for path in paths]
+    data_hash = combined_hash(hashes)
     policy = OmegaConf.to_container(cfg.policy)
-    with open_dataset(path, "policy") as file:
-        images = torch.from_numpy(file["images"][:])
-        commands = torch.from_numpy(file["commands"][:])
-        episodes = file["episode"][:]
+    latent = "latent" in policy["inputs"]
+    names = ("commands", "gate_pose", "state", *(("images",) if latent else ()))
+    columns, episodes = read_policy_files(paths, names)
+    mu = logvar = None
+    if latent:
+        mu, logvar = encode_dataset(encoder, columns.pop("images"), policy["encode_batch"])
     norm = RangeNormaliser.from_cfg(cfg.normalisation.commands)
-    mu, logvar = encode_dataset(encoder, images, policy["encode_batch"])
-    target = norm.normalise(commands)
+    gate_norm = RangeNormaliser.from_cfg(cfg.normalisation.gate_pose)
+    mu, logvar = policy_inputs(
+        policy["inputs"], mu, logvar, columns["gate_pose"], columns["state"], gate_norm, norm
+    )
+    target = norm.normalise(columns["commands"])
     train_idx, val_idx = episode_split(episodes, policy["val_fraction"], policy["seed"])
     run_ids = {}
-    for kind in POLICY_KINDS:
+    for kind in policy["kinds"]:
         key = config_hash(
             json.dumps(
                 {
                     "kind": kind,
-                    "policy": policy,
+                    "policy": {k: v for k, v in policy.items() if k != "kinds"},
                     "vae": vae_run_id,
                     "data": data_hash,
-                    "normalisation": OmegaConf.to_container(cfg.normalisation.commands),
+                    "normalisation": OmegaConf.to_container(cfg.normalisation),
                 },
                 sort_keys=True,
             )
@@ -142,11 +186,14 @@ def main(overrides: list[str]) -> dict[str, str]:
             (train_idx, val_idx),
             {"lineage.vae_run_id": vae_run_id, "lineage.dataset_hash": data_hash},
             norm,
+            parent_run_id,
         )
     return run_ids
 
 
-def train_policy(cfg, kind, key, policy, tensors, split, lineage, norm: RangeNormaliser) -> str:
+def train_policy(
+    cfg, kind, key, policy, tensors, split, lineage, norm: RangeNormaliser, parent_run_id=None
+) -> str:
     mu, logvar, target = tensors
     train_idx, val_idx = (torch.from_numpy(i) for i in split)
     L.seed_everything(policy["seed"] + (0 if kind == "bc" else 1), workers=True)
@@ -165,7 +212,11 @@ def train_policy(cfg, kind, key, policy, tensors, split, lineage, norm: RangeNor
     monitor = "bc_val_mse" if kind == "bc" else "val_nll"
     epochs = policy["bc_epochs"] if kind == "bc" else policy["epochs"]
     with tracking.stage_run(
-        cfg, "train-ensemble", run_name=f"train-{kind}", tags={"policy": kind}
+        cfg,
+        "train-ensemble",
+        run_name=f"train-{kind}",
+        parent_run_id=parent_run_id,
+        tags={"policy": kind, "inputs": inputs_tag(policy["inputs"])},
     ) as run:
         mlflow.log_params(
             {
@@ -261,18 +312,17 @@ def build_head(payload: dict) -> torch.nn.Module:
     return net.eval()
 
 
-def load_policy_payloads(
-    cfg: DictConfig, run_ids: dict[str, str | None]
-) -> dict[str, tuple[str, dict]]:
-    """{kind: (run id, weights payload)} from explicit run ids or the latest finished runs."""
-    out = {}
-    for kind in POLICY_KINDS:
-        run = find_run(
-            cfg,
-            "train-ensemble",
-            run_ids.get(kind),
-            "make train-ensemble",
-            extra_filter=f"tags.policy = '{kind}'",
-        )
-        out[kind] = (run.info.run_id, load_weights(run.info.run_id, WEIGHTS[kind]))
-    return out
+def load_policy_payload(
+    cfg: DictConfig, kind: str, inputs: tuple[str, ...], run_id: str | None = None, seed=None
+) -> tuple[str, dict]:
+    """(run id, weights payload) of an explicit run, or of the latest finished train-ensemble
+    run of this kind and inputs (and policy seed, when given)."""
+    tag = inputs_tag(inputs)
+    query = f"tags.policy = '{kind}' and tags.inputs = '{tag}'"
+    if seed is not None:
+        query += f" and params.`policy.seed` = '{seed}'"
+    target = "make train-ensemble" + (
+        "" if tag == "latent" else f" ARGS='policy.inputs=[{tag.replace('+', ',')}]'"
+    )
+    run = find_run(cfg, "train-ensemble", run_id, target, extra_filter=query)
+    return run.info.run_id, load_weights(run.info.run_id, WEIGHTS[kind])

@@ -9,6 +9,7 @@ finished run with the same config and data unless force=true.
 from __future__ import annotations
 
 import json
+import math
 import tempfile
 from pathlib import Path
 
@@ -30,12 +31,19 @@ from pipeline.config import (
 )
 from pipeline.data.datamodule import InMemoryDataModule
 from pipeline.data.dataset import images_to_tensor
-from pipeline.data.schema import config_hash, content_hash, require_dataset
+from pipeline.data.schema import (
+    combined_hash,
+    config_hash,
+    content_hash,
+    heldout_name,
+    open_dataset,
+    require_dataset,
+)
 from pipeline.models import plots
 from pipeline.models.cmvae import CMVAE
 from pipeline.models.store import find_run, load_weights, save_weights
-from pipeline.models.vae_module import CMVAEModule
-from pipeline.sim.geometry import GATE_POSE_FIELDS
+from pipeline.models.vae_module import CMVAEModule, flight_frame_errors
+from pipeline.sim.geometry import GATE_POSE_FIELDS, gate_in_view
 
 WEIGHTS_NAME = "cmvae.pt"
 
@@ -49,7 +57,8 @@ def auto_precision(requested: str) -> str:
     return "bf16-mixed" if torch.cpu._is_avx512_bf16_supported() else "32-true"
 
 
-def validate(cfg: DictConfig) -> Path:
+def validate(cfg: DictConfig) -> list[tuple[Path, str]]:
+    """Checks the settings; returns the (path, kind) of every training file."""
     vae = cfg.vae
     try:
         CMVAE(vae.latent_dim, vae.decoder, vae.gate_head)
@@ -58,12 +67,10 @@ def validate(cfg: DictConfig) -> Path:
     require_positive(vae, "vae", ("epochs", "batch_size"))
     require_fraction(vae.val_fraction, "vae.val_fraction")
     camera = cfg.sim.camera
-    return require_dataset(
-        project_path(cfg.paths.datasets),
-        "perception",
-        (camera.height, camera.width),
-        cfg.scale.name,
-    )
+    kinds = ["perception", "policy"] if vae.flight_frames else ["perception"]
+    size = (camera.height, camera.width)
+    directory = project_path(cfg.paths.datasets)
+    return [(require_dataset(directory, kind, size, cfg.scale.name), kind) for kind in kinds]
 
 
 def run_key(cfg: DictConfig, data_hash: str) -> str:
@@ -82,8 +89,9 @@ def run_key(cfg: DictConfig, data_hash: str) -> str:
 def main(overrides: list[str]) -> str:
     """Train the CM-VAE; returns the MLflow run id holding the weights."""
     cfg = load_config(overrides)
-    path = validate(cfg)
-    data_hash = content_hash(path)
+    sources = validate(cfg)
+    hashes = {kind: content_hash(path) for path, kind in sources}
+    data_hash = combined_hash(list(hashes.values()))
     key = run_key(cfg, data_hash)
     if not cfg.force:
         done = tracking.latest_finished_run(cfg, "train-vae", f"params.run_key = '{key}'")
@@ -97,13 +105,12 @@ def main(overrides: list[str]) -> str:
     last = ckpt_dir / "last.ckpt"
     resume = str(last) if last.exists() and not cfg.force else None
     collect_run = tracking.latest_finished_run(
-        cfg, "collect", f"params.perception_content_hash = '{data_hash}'"
+        cfg, "collect", f"params.perception_content_hash = '{hashes['perception']}'"
     )
     vae = OmegaConf.to_container(cfg.vae)
     L.seed_everything(vae["seed"], workers=True)
     data = InMemoryDataModule(
-        path,
-        "perception",
+        sources,
         ("images", "gate_pose"),
         (cfg.sim.camera.height, cfg.sim.camera.width),
         vae["batch_size"],
@@ -118,7 +125,8 @@ def main(overrides: list[str]) -> str:
             {
                 "run_key": key,
                 "lineage.dataset_hash": data_hash,
-                "lineage.dataset_path": str(path),
+                **{f"lineage.{kind}_hash": h for kind, h in hashes.items()},
+                "lineage.dataset_path": ",".join(str(path) for path, _ in sources),
                 "lineage.collect_run_id": collect_run.info.run_id if collect_run else "none",
                 "precision_used": precision,
                 "resumed_from": resume or "none",
@@ -160,6 +168,7 @@ def main(overrides: list[str]) -> str:
             WEIGHTS_NAME,
         )
         log_figures(best_module.model.eval(), data, module.gate_norm)
+        log_flight_frame_errors(cfg, best_module.model, module.gate_norm)
         final = {k: float(v) for k, v in trainer.callback_metrics.items()}
         print("train-vae:", json.dumps({k: round(v, 4) for k, v in sorted(final.items())}))
         return run.info.run_id
@@ -199,6 +208,36 @@ def log_figures(model: CMVAE, data: InMemoryDataModule, gate_norm) -> None:
         )
         for name in ("reconstructions.png", "latent_traversal.png", "gate_pose_scatter.png"):
             mlflow.log_artifact(str(tmp / name), "figures")
+
+
+def log_flight_frame_errors(cfg: DictConfig, model: CMVAE, gate_norm) -> None:
+    """Gate-pose error on the frames met in flight, per labelled held-out level (never trained
+    on): metrics `<set>_gate_mae_<field>` (m, deg), the same on the frames whose next gate is
+    inside `collect.perception.in_view` of the field of view (`..._in_view`), and the
+    fraction of such frames (`<set>_in_view_fraction`)."""
+    directory = project_path(cfg.paths.datasets)
+    size = (cfg.sim.camera.height, cfg.sim.camera.width)
+    fov = math.radians(cfg.sim.camera.fov_deg)
+    for rn, hn in OmegaConf.to_container(cfg.collect.heldout.levels):
+        name = heldout_name(rn, hn)
+        path = require_dataset(directory, "policy", size, cfg.scale.name, name)
+        with open_dataset(path, "policy", size) as file:
+            images = torch.from_numpy(file["images"][:])
+            gate_pose = torch.from_numpy(file["gate_pose"][:])
+        in_view = torch.tensor(
+            [gate_in_view(g, fov, cfg.collect.perception.in_view) for g in gate_pose.numpy()]
+        )
+        errors = flight_frame_errors(model, images, gate_pose, gate_norm)
+        metrics = {f"{name}_gate_mae_{k}": v for k, v in errors.items()}
+        if in_view.any():
+            seen = flight_frame_errors(model, images[in_view], gate_pose[in_view], gate_norm)
+            metrics.update({f"{name}_gate_mae_{k}_in_view": v for k, v in seen.items()})
+        metrics[f"{name}_in_view_fraction"] = float(in_view.float().mean())
+        mlflow.log_metrics(metrics)
+        print(
+            f"train-vae: gate-pose MAE on {name} flight frames:",
+            json.dumps({k: round(v, 3) for k, v in metrics.items()}),
+        )
 
 
 def load_cmvae(cfg: DictConfig, vae_run_id: str | None = None) -> tuple[CMVAE, str]:

@@ -36,6 +36,7 @@ from pipeline.models.mixture import (
     mixture_nll,
 )
 from pipeline.models.predictive import (
+    LATENT,
     PROPAGATIONS,
     ModelSpec,
     PredictivePolicy,
@@ -186,12 +187,12 @@ def main(overrides: list[str], parent_run_id: str | None = None) -> UncertaintyR
     cfg = load_config(overrides)
     paths = validate(cfg)
     spec = cfg.uncertainty
-    encoder_payload, heads, lineage = evaluation.load_trained(cfg)
+    model = ModelSpec("BCE", "ensemble", spec.samples, spec.members)
+    encoder_payload, heads, lineage = evaluation.load_trained(cfg, {"BCE": model})
     sets = load_labelled(cfg, paths)
     commands = RangeNormaliser.from_cfg(cfg.normalisation.commands)
     encoder = cmvae_from_payload(encoder_payload)
-    head = build_head(heads["ensemble"])
-    model = ModelSpec("BCE", "ensemble", spec.samples, spec.members)
+    head = build_head(heads[("ensemble", LATENT, 0)])
     test_time = OmegaConf.to_container(cfg.policy)
     results: dict[tuple[str, str], dict] = {}
     curves: dict[tuple[str, str], np.ndarray] = {}

@@ -44,7 +44,8 @@ def test_eval_mlflow_layout(smoke_eval):
         )
         assert {
             "gates_mean",
-            "gates_ci95",
+            "gates_ci_low",
+            "gates_ci_high",
             "crash_rate",
             "command_change",
             "pred_std_total",

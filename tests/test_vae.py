@@ -7,6 +7,7 @@ from torch.distributions import Normal, kl_divergence
 
 from pipeline import train_vae
 from pipeline.config import ConfigError, load_config
+from pipeline.data.schema import content_hash
 from pipeline.errors import StageInputError
 from pipeline.models.cmvae import CMVAE, gaussian_kl
 from tests.conftest import tracking_uri
@@ -44,11 +45,17 @@ def test_training_run(smoke_models):
         "val_gate_mae_psi",
         "val_gate_mae_phi",
         "train_img_per_s",
+        "heldout-1-2_gate_mae_theta",
+        "heldout-1.5-2.5_gate_mae_r",
+        "heldout-1.5-2.5_in_view_fraction",
     ):
         assert name in run.data.metrics, (name, sorted(run.data.metrics))
     assert run.data.metrics["posterior_sigma_mean"] > 0.0
     assert run.data.params["lineage.collect_run_id"] != "none"
     assert len(run.data.params["lineage.dataset_hash"]) == 64
+    # vae.flight_frames: the perception set and the expert flights both feed the CM-VAE
+    assert run.data.params["lineage.policy_hash"] == content_hash(smoke_models["paths"]["policy"])
+    assert 0.0 < run.data.metrics["heldout-1-2_in_view_fraction"] <= 1.0
     client = mlflow.MlflowClient()
     assert [a.path for a in client.list_artifacts(run.info.run_id, "model")] == ["model/cmvae.pt"]
     figures = {a.path for a in client.list_artifacts(run.info.run_id, "figures")}

@@ -81,3 +81,28 @@ def test_camera_sees_the_gate_colour(world):
     r, g, b = (image[..., k].astype(int) for k in range(3))
     gate_pixels = (r > 150) & (g < 120) & (b < 60)  # orange frame
     assert gate_pixels.sum() > 20
+
+
+def test_tuned_velocity_loop_follows_a_step_faster_than_pyflyt_stock():
+    """The world's controller gains (sim.controller) against PyFlyt's own cf2x gains."""
+    from pipeline.config import as_dict, load_config
+    from pipeline.sim.response import STEPS, step_response
+
+    _, before, after = STEPS[1]  # lateral 0 -> 2 m/s
+    rise = {}
+    for name, overrides in (("tuned", []), ("stock", ["sim.controller=null"])):
+        w = build_world(as_dict(load_config(["scale=smoke", *overrides])))
+        rise[name] = step_response(w, before, after)
+        w.close()
+    assert rise["tuned"][0] < 0.45 < 0.6 < rise["stock"][0]
+    assert rise["tuned"][2] < rise["stock"][2]  # less overshoot too
+
+
+def test_unknown_controller_loop_is_an_error():
+    from pipeline.config import as_dict, load_config
+    from pipeline.sim.world import SimConfig
+
+    sim = as_dict(load_config(["scale=smoke"]))["sim"]
+    sim["controller"] = {"lin_pos": {"kp": [1.0, 1.0]}}
+    with pytest.raises(ValueError, match="unknown sim.controller loop"):
+        SimConfig.from_cfg(sim)

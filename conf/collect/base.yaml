@@ -12,7 +12,7 @@ perception:
   radius_noise: 1.5      # tracks drawn for perception span the evaluation's noise range
   height_noise: 2.5
 policy:
-  images: 20000
+  images: 40000          # frames of expert flights; the CM-VAE trains on them too (vae.flight_frames)
   laps: 2                # laps per episode; each episode flies a freshly drawn noisy track
   radius_noise: 1.0
   height_noise: 1.0

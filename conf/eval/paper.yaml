@@ -10,6 +10,10 @@ members: ${policy.members}   # M members used by the ensemble models (any prefix
 bc_run_id: null          # explicit train-ensemble runs; null = latest finished of the scale
 ensemble_run_id: null
 failure_window_s: 1.0    # uncertainty before failure: the last second of a failed flight vs the rest
+comparisons:             # paired differences a - b on the same tracks and seeds (when both flew)
+  - [BCE-UI5, BC]
+  - [BCE-UI5, BCE-UI1]
+  - [BCE-UI1, BC]
 paper_table:             # Arnez et al. 2021, Table 1: average gates traversed of 32
   BC: [32, 12, 7]
   BCE-UI1: [32, 16, 10]

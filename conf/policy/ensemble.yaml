@@ -1,4 +1,8 @@
 # Control policies on the frozen CM-VAE latent (`make train-ensemble`).
+inputs: [latent]         # latent (z ~ q(z|x), the paper) | gate_pose (true next gate: privileged) |
+                         # velocity (heading-frame odometry); any distinct combination
+kinds: [bc, ensemble]    # which policies make train-ensemble trains
+datasets: [policy]       # policy-kind files of datasets/<scale>/ to train on (make dagger adds dagger)
 members: 5               # ensemble size M; any first m members can be used at test time
 hidden: [256, 16]        # trunk of every member and of the BC baseline (reference BC policy)
 var_floor: 1.0e-4        # added to softplus(raw variance), normalised units

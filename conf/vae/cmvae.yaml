@@ -7,6 +7,8 @@ gate_weight: 1.0
 lr: 0.001
 batch_size: 64
 epochs: 12
+flight_frames: true      # also train on the expert flights' frames (policy.h5) with their next-gate pose:
+                         # the perception set alone misses the views met in flight (DESIGN.md 7)
 val_fraction: 0.1
 seed: ${seed}
 precision: auto          # auto: bf16-mixed on CPUs with AVX512-BF16 and on GPUs with bf16, else 32

@@ -1,4 +1,7 @@
-"""Lightning data for the CM-VAE: the perception set in memory, a seeded 90/10 split.
+"""Lightning data for the CM-VAE: its dataset files in memory, a seeded 90/10 split.
+
+The sources are concatenated (the perception set, and the expert flights' frames with their
+next-gate pose when `vae.flight_frames` is on), then split as one set.
 
 At 64x64 the default set is ~740 MB as uint8 (the paper's 300k images ~3.7 GB), so holding
 it in memory is cheap and makes a batch a slice instead of 64 HDF5 reads; images stay uint8
@@ -7,6 +10,7 @@ until the training step converts them on the training device.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 
 import lightning as L
@@ -18,10 +22,15 @@ from pipeline.data.schema import open_dataset
 
 
 def load_columns(
-    path: Path, kind: str, columns: tuple[str, ...], image_size
+    sources: Sequence[tuple[Path, str]], columns: tuple[str, ...], image_size
 ) -> dict[str, torch.Tensor]:
-    with open_dataset(path, kind, image_size) as file:
-        return {name: torch.from_numpy(file[name][:]) for name in columns}
+    """`columns` of every (path, kind) source, concatenated in source order."""
+    parts: dict[str, list[torch.Tensor]] = {name: [] for name in columns}
+    for path, kind in sources:
+        with open_dataset(path, kind, image_size) as file:
+            for name in columns:
+                parts[name].append(torch.from_numpy(file[name][:]))
+    return {name: torch.cat(tensors) for name, tensors in parts.items()}
 
 
 def split_indices(count: int, val_fraction: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
@@ -35,8 +44,7 @@ def split_indices(count: int, val_fraction: float, seed: int) -> tuple[np.ndarra
 class InMemoryDataModule(L.LightningDataModule):
     def __init__(
         self,
-        path: Path,
-        kind: str,
+        sources: Sequence[tuple[Path, str]],
         columns: tuple[str, ...],
         image_size,
         batch_size: int,
@@ -45,14 +53,15 @@ class InMemoryDataModule(L.LightningDataModule):
         num_workers: int = 0,
     ):
         super().__init__()
-        self.path, self.kind, self.columns, self.image_size = Path(path), kind, columns, image_size
+        self.sources = [(Path(path), kind) for path, kind in sources]
+        self.columns, self.image_size = columns, image_size
         self.batch_size, self.val_fraction, self.seed = batch_size, val_fraction, seed
         self.num_workers = num_workers
         self.data: dict[str, torch.Tensor] | None = None
 
     def setup(self, stage: str | None = None) -> None:
         if self.data is None:
-            self.data = load_columns(self.path, self.kind, self.columns, self.image_size)
+            self.data = load_columns(self.sources, self.columns, self.image_size)
             count = len(next(iter(self.data.values())))
             self.train_idx, self.val_idx = split_indices(count, self.val_fraction, self.seed)
 

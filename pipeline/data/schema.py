@@ -189,6 +189,13 @@ def content_hash(path: Path | str) -> str:
     return digest.hexdigest()
 
 
+def combined_hash(hashes: list[str]) -> str:
+    """One content hash for several files (the hash itself for one file), in their order."""
+    if len(hashes) == 1:
+        return hashes[0]
+    return hashlib.sha256(",".join(hashes).encode()).hexdigest()
+
+
 def describe(path: Path | str) -> dict[str, Any]:
     """Schema, counts and label ranges of a dataset, for `python -m pipeline.data inspect`."""
     with open_dataset(path) as file:

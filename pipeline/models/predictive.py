@@ -24,6 +24,7 @@ from torch import nn
 from pipeline.data.dataset import images_to_tensor
 from pipeline.data.normalisation import RangeNormaliser
 from pipeline.models.cmvae import CMVAE
+from pipeline.models.inputs import policy_inputs, validate_inputs
 from pipeline.models.mixture import (
     Predictive,
     component_weights,
@@ -38,14 +39,18 @@ PROPAGATIONS = ("mc", "unscented", "mean")
 ACTIONS = ("mean", "mode")
 
 
+LATENT = ("latent",)
+
+
 @dataclass(frozen=True)
 class ModelSpec:
-    """A named navigation model: which head, how many latent samples and members."""
+    """A named navigation model: which head on which inputs, how many samples and members."""
 
     name: str
     head: str  # "bc" or "ensemble"
     samples: int
     members: int
+    inputs: tuple[str, ...] = LATENT  # policy.inputs of the trained head (pipeline.models.inputs)
 
 
 def paper_models(members: int) -> dict[str, ModelSpec]:
@@ -54,6 +59,16 @@ def paper_models(members: int) -> dict[str, ModelSpec]:
         "BCE-UI1": ModelSpec("BCE-UI1", "ensemble", 1, members),
         "BCE-UI3": ModelSpec("BCE-UI3", "ensemble", 3, members),
         "BCE-UI5": ModelSpec("BCE-UI5", "ensemble", 5, members),
+    }
+
+
+def ladder_models(members: int) -> dict[str, ModelSpec]:
+    """Where gates are lost: the same heads on privileged or extra inputs (beyond the paper)."""
+    return {
+        "BC-pose": ModelSpec("BC-pose", "bc", 1, 1, ("gate_pose",)),
+        "BC-pose-vel": ModelSpec("BC-pose-vel", "bc", 1, 1, ("gate_pose", "velocity")),
+        "BC-vel": ModelSpec("BC-vel", "bc", 1, 1, ("latent", "velocity")),
+        "BCE-UI5-vel": ModelSpec("BCE-UI5-vel", "ensemble", 5, members, ("latent", "velocity")),
     }
 
 
@@ -71,6 +86,8 @@ class PredictivePolicy(nn.Module):
         propagation: str = "mc",
         action: str = "mean",
         unscented: tuple[float, float, float] = (1.0, 2.0, 0.0),
+        inputs: tuple[str, ...] = LATENT,
+        gate_ranges: RangeNormaliser | None = None,
     ):
         super().__init__()
         if samples < 1:
@@ -87,6 +104,9 @@ class PredictivePolicy(nn.Module):
         self.samples, self.members = samples, members
         self.propagation, self.action, self.unscented = propagation, action, tuple(unscented)
         self.commands = commands
+        self.inputs, self.gate_ranges = validate_inputs(inputs), gate_ranges
+        if self.inputs != LATENT and gate_ranges is None:
+            raise ValueError("policies on more than the latent need the gate_pose ranges")
         self.generator = torch.Generator().manual_seed(seed)
 
     def reseed(self, seed: int) -> None:
@@ -105,10 +125,16 @@ class PredictivePolicy(nn.Module):
             return sigma_points(mu, logvar, *self.unscented)
         return self.latent_samples(mu, logvar), None, None
 
-    def components(self, pixels: torch.Tensor):
+    def components(self, pixels: torch.Tensor, gate_pose=None, state=None):
         """Component means and variances (N, M, B, K), normalised units, and point weights."""
-        x = images_to_tensor(pixels.movedim(-3, -1) if pixels.dtype == torch.uint8 else pixels)
-        mu, logvar = self.encoder.encode(x)
+        mu = logvar = None
+        if "latent" in self.inputs:
+            x = images_to_tensor(pixels.movedim(-3, -1) if pixels.dtype == torch.uint8 else pixels)
+            mu, logvar = self.encoder.encode(x)
+        if self.inputs != LATENT:
+            mu, logvar = policy_inputs(
+                self.inputs, mu, logvar, gate_pose, state, self.gate_ranges, self.commands
+            )
         z, wm, wc = self.latent_points(mu, logvar)
         n, b, d = z.shape
         if isinstance(self.head, PolicyEnsemble):
@@ -120,10 +146,16 @@ class PredictivePolicy(nn.Module):
             var = torch.zeros_like(mean)
         return mean, var, wm, wc
 
-    def choose(self, pixels: torch.Tensor) -> tuple[torch.Tensor, Predictive]:
+    def choose(
+        self, pixels: torch.Tensor, gate_pose=None, state=None
+    ) -> tuple[torch.Tensor, Predictive]:
         """(normalised command under the action rule, mixture) for a batch or one image."""
         single = pixels.dim() == 3
-        mean, var, wm, wc = self.components(pixels.unsqueeze(0) if single else pixels)
+        if single:
+            pixels = pixels.unsqueeze(0)
+            gate_pose = None if gate_pose is None else gate_pose.unsqueeze(0)
+            state = None if state is None else state.unsqueeze(0)
+        mean, var, wm, wc = self.components(pixels, gate_pose, state)
         out = mixture_moments(mean, var, wm, wc)
         command = out.mean
         if self.action == "mode" and bool((var > 0).all()):
@@ -138,8 +170,8 @@ class PredictivePolicy(nn.Module):
         return self.choose(pixels)[1]
 
     @torch.no_grad()
-    def forward(self, pixels: torch.Tensor):
-        command, out = self.choose(pixels)
+    def forward(self, pixels: torch.Tensor, gate_pose=None, vehicle_state=None):
+        command, out = self.choose(pixels, gate_pose, vehicle_state)
         action = self.commands.denormalise(command)
         scale = self.commands.scale()
         parts = (out.variance, out.aleatoric, out.epistemic, out.input)
@@ -160,6 +192,7 @@ def policy_for(
     commands: RangeNormaliser,
     test_time: Mapping[str, Any],
     propagation: str | None = None,
+    gate_ranges: RangeNormaliser | None = None,
 ) -> PredictivePolicy:
     """The policy of a named model under the test-time settings (`policy` in conf/).
 
@@ -176,8 +209,11 @@ def policy_for(
         propagation=(propagation or test_time["propagation"]) if ensemble else "mc",
         action=test_time["action"] if ensemble else "mean",
         unscented=tuple(test_time["unscented"][k] for k in ("alpha", "beta", "kappa")),
+        inputs=spec.inputs,
+        gate_ranges=gate_ranges,
     )
 
 
 def as_tensordict_policy(policy: PredictivePolicy) -> TensorDictModule:
-    return TensorDictModule(policy, in_keys=["pixels"], out_keys=["action", *STD_KEYS])
+    in_keys = ["pixels"] if policy.inputs == LATENT else ["pixels", "gate_pose", "vehicle_state"]
+    return TensorDictModule(policy, in_keys=in_keys, out_keys=["action", *STD_KEYS])

@@ -15,6 +15,34 @@ from pipeline.models.cmvae import CMVAE, vae_loss
 from pipeline.sim.geometry import GATE_POSE_FIELDS
 
 
+def gate_pose_mae(
+    predicted: torch.Tensor, true: torch.Tensor, gate_norm: RangeNormaliser
+) -> dict[str, torch.Tensor]:
+    """Mean absolute error per gate-pose field of normalised predictions against physical
+    labels: r in metres, the angles in degrees."""
+    error = (gate_norm.denormalise(predicted.float()) - true.float()).abs()
+    out = {}
+    for k, name in enumerate(GATE_POSE_FIELDS):
+        scale = 1.0 if name == "r" else 180.0 / math.pi
+        out[name] = error[:, k].mean() * scale
+    return out
+
+
+@torch.no_grad()
+def flight_frame_errors(
+    model: CMVAE, images: torch.Tensor, gate_pose: torch.Tensor, gate_norm, batch: int = 512
+) -> dict[str, float]:
+    """Gate-pose MAE of the mean of q(z|x) through the gate head on labelled frames (uint8)."""
+    model.eval()
+    predicted = []
+    for start in range(0, len(images), batch):
+        mu, _ = model.encode(images_to_tensor(images[start : start + batch]))
+        predicted.append(model.gate(mu))
+    return {
+        k: float(v) for k, v in gate_pose_mae(torch.cat(predicted), gate_pose, gate_norm).items()
+    }
+
+
 class CMVAEModule(L.LightningModule):
     """Batches are (uint8 images NHWC, gate_pose in metres and radians)."""
 
@@ -53,10 +81,9 @@ class CMVAEModule(L.LightningModule):
         out = self.model(x)
         losses = vae_loss(out, x, gate, self.beta, self.gate_weight)
         mu, logvar = out[2], out[3]
-        gate_from_mean = self.model.gate(mu).float()
-        error = (
-            self.gate_norm.denormalise(gate_from_mean) - self.gate_norm.denormalise(gate)
-        ).abs()
+        errors = gate_pose_mae(
+            self.model.gate(mu), self.gate_norm.denormalise(gate), self.gate_norm
+        )
         metrics = {
             "val_loss": losses["loss"],
             "val_recon_mse": losses["recon_mse"],
@@ -64,9 +91,7 @@ class CMVAEModule(L.LightningModule):
             "val_kl": losses["kl"],
             "posterior_sigma_mean": (0.5 * logvar.float()).exp().mean(),
         }
-        for k, name in enumerate(GATE_POSE_FIELDS):
-            scale = 1.0 if name == "r" else 180.0 / math.pi  # metres, or degrees
-            metrics[f"val_gate_mae_{name}"] = error[:, k].mean() * scale
+        metrics.update({f"val_gate_mae_{name}": value for name, value in errors.items()})
         self.log_dict(metrics, prog_bar=False, on_step=False, on_epoch=True, batch_size=len(x))
 
     def configure_optimizers(self):

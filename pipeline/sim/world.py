@@ -18,6 +18,27 @@ from pipeline.sim.rules import GateJudge, Outcome
 from pipeline.sim.track import Track
 
 FLIGHT_MODE_BODY_VELOCITY = 5  # PyFlyt setpoint (u, v, yaw_rate, vz)
+CONTROLLER_LOOPS = ("ang_vel", "ang_pos", "lin_vel")  # the PID loops flight mode 5 cascades
+GAIN_TERMS = ("kp", "ki", "kd", "lim")
+
+
+def controller_attributes(gains: Mapping[str, Mapping[str, Any]]) -> dict[str, np.ndarray]:
+    """PyFlyt QuadX attribute names (`Kp_lin_vel`, `lim_ang_pos`, ...) of gain overrides.
+
+    `gains` mirrors the `control_params` of PyFlyt's cf2x.yaml: {loop: {term: [values]}}.
+    """
+    out = {}
+    for loop, terms in gains.items():
+        if loop not in CONTROLLER_LOOPS:
+            raise ValueError(f"unknown sim.controller loop {loop!r}; accepted: {CONTROLLER_LOOPS}")
+        for term, values in terms.items():
+            if term not in GAIN_TERMS:
+                raise ValueError(
+                    f"unknown sim.controller.{loop} term {term!r}; accepted: {GAIN_TERMS}"
+                )
+            name = f"lim_{loop}" if term == "lim" else f"K{term[1]}_{loop}"
+            out[name] = np.asarray(values, dtype=np.float64)
+    return out
 
 
 @dataclass(frozen=True)
@@ -41,6 +62,7 @@ class SimConfig:
     time_limit_s: float
     gate_timeout_s: float
     miss_radius: float
+    controller: dict[str, np.ndarray]  # PyFlyt gain overrides by attribute name; {} = stock
 
     @classmethod
     def from_cfg(cls, sim: Mapping[str, Any]) -> SimConfig:
@@ -62,6 +84,7 @@ class SimConfig:
             time_limit_s=float(sim["time_limit_s"]),
             gate_timeout_s=float(sim["gate_timeout_s"]),
             miss_radius=float(sim["miss_radius"]),
+            controller=controller_attributes(sim["controller"] or {}),
         )
 
 
@@ -169,10 +192,17 @@ class RacingWorld:
         av.start_orn = np.array([[0.0, 0.0, track.start_yaw]])
         with quiet_stdout():
             av.reset()
+        drone = av.drones[0]
+        for name, value in self.sim.controller.items():  # before set_mode builds the PIDs
+            if getattr(drone, name).shape != value.shape:
+                raise ValueError(
+                    f"sim.controller: {name} takes {getattr(drone, name).shape[0]} values, "
+                    f"got {value.tolist()}"
+                )
+            setattr(drone, name, value)
         av.set_mode(FLIGHT_MODE_BODY_VELOCITY)
         self.gate_ids = [self._add_gate(g.centre, g.yaw) for g in track.gates]
         av.register_all_new_bodies()
-        drone = av.drones[0]
         heading = np.array([math.cos(track.start_yaw), math.sin(track.start_yaw), 0.0])
         av.resetBaseVelocity(drone.Id, (self.sim.start_speed * heading).tolist(), [0.0, 0.0, 0.0])
         drone.update_state()

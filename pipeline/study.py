@@ -1,0 +1,68 @@
+"""`make study`: every model trained with several seeds, flown on many seeded tracks.
+
+Usage: python -m pipeline.study [scale=smoke] [study.seeds=[0,1,2]] [study.tracks=20]
+       [eval.models=[BC,BCE-UI5]] [eval.levels=[[1,2]]]
+For each policy seed s it trains (or reuses) the train-ensemble runs with policy.seed=s, then
+flies eval.models on eval.levels, study.tracks tracks x study.trials trials per level, and logs
+run stage=study: Table 1 with bootstrap intervals over tracks and seeds, the paired
+differences of eval.comparisons with permutation p-values, and flights.csv.
+"""
+
+from __future__ import annotations
+
+from omegaconf import DictConfig, OmegaConf
+
+from pipeline import cli, train_ensemble
+from pipeline.config import ConfigError, load_config
+from pipeline.evaluation import EvalResult, Protocol, evaluate, model_specs, validate
+
+
+def validate_study(cfg: DictConfig) -> list[int]:
+    """The study's policy seeds, after every check of its settings."""
+    validate(cfg)
+    model_specs(cfg)
+    seeds = OmegaConf.to_container(cfg.study.seeds)
+    if not isinstance(seeds, list) or not seeds:
+        raise ConfigError(f"study.seeds must be a non-empty list of integers, got {seeds!r}")
+    if not all(isinstance(s, int) and not isinstance(s, bool) for s in seeds):
+        raise ConfigError(f"study.seeds must be integers, got {seeds!r}")
+    if len(set(seeds)) != len(seeds):
+        raise ConfigError(f"study.seeds repeats a seed: {seeds!r}")
+    if cfg.study.tracks < 2:
+        raise ConfigError(
+            f"study.tracks must be at least 2 (intervals resample tracks), got {cfg.study.tracks}"
+        )
+    if cfg.study.trials < 1:
+        raise ConfigError(f"study.trials must be at least 1, got {cfg.study.trials}")
+    return seeds
+
+
+def main(overrides: list[str]) -> EvalResult:
+    """Train every policy seed (reusing finished runs), fly the study, log stage=study."""
+    cfg = load_config(overrides)
+    seeds = validate_study(cfg)
+    specs = model_specs(cfg)
+    heads: dict[tuple[str, ...], set[str]] = {}
+    for spec in specs.values():
+        heads.setdefault(spec.inputs, set()).add(spec.head)
+    run_ids = []
+    for seed in seeds:
+        ids = {}
+        for inputs, kinds in sorted(heads.items()):
+            print(f"study: policy seed {seed}, inputs {list(inputs)}, {sorted(kinds)}", flush=True)
+            trained = train_ensemble.main(
+                [
+                    *overrides,
+                    f"policy.seed={seed}",
+                    f"policy.inputs=[{','.join(inputs)}]",
+                    f"policy.kinds=[{','.join(sorted(kinds))}]",
+                ]
+            )
+            ids.update({(kind, inputs): run_id for kind, run_id in trained.items()})
+        run_ids.append(ids)
+    protocol = Protocol(cfg.study.tracks, cfg.study.trials, cfg.study.seed)
+    return evaluate(cfg, "study", protocol, run_ids=run_ids or None)
+
+
+if __name__ == "__main__":
+    cli.run(main)

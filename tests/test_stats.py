@@ -1,0 +1,73 @@
+"""Bootstrap intervals and the paired permutation test against known cases."""
+
+import itertools
+
+import numpy as np
+import pytest
+
+from pipeline import stats
+
+
+def test_constant_sample_has_a_point_interval():
+    interval = stats.bootstrap_interval(np.full((3, 20), 7.0))
+    assert (interval.mean, interval.low, interval.high) == (7.0, 7.0, 7.0)
+
+
+def test_interval_stays_inside_the_data_and_covers_the_mean():
+    cells = np.random.default_rng(0).integers(0, 33, size=(3, 20)).astype(float)
+    interval = stats.bootstrap_interval(cells)
+    assert cells.min() <= interval.low < interval.mean < interval.high <= cells.max()
+
+
+def test_two_way_bootstrap_equals_explicit_grid_resampling():
+    cells = np.random.default_rng(1).normal(size=(3, 7))
+    draws = stats.bootstrap_means(cells, draws=50, seed=4)
+    rng = np.random.default_rng(4)
+    rows, cols = rng.integers(3, size=(50, 3)), rng.integers(7, size=(50, 7))
+    explicit = [cells[np.ix_(r, c)].mean() for r, c in zip(rows, cols)]
+    np.testing.assert_allclose(draws, explicit)
+
+
+def test_one_seed_resamples_tracks_only():
+    """With one training seed the interval is the ordinary percentile bootstrap of tracks."""
+    cells = np.arange(10, dtype=float)[None, :]
+    draws = stats.bootstrap_means(cells, draws=20000, seed=0)
+    assert draws.mean() == pytest.approx(4.5, abs=0.05)
+    assert draws.std() == pytest.approx(np.arange(10).std() / np.sqrt(10), rel=0.03)
+
+
+def test_identical_models_give_p_one():
+    a = np.random.default_rng(2).integers(0, 33, size=(3, 20)).astype(float)
+    result = stats.paired_difference(a, a.copy())
+    assert result.p_value == 1.0 and result.mean == result.low == result.high == 0.0
+
+
+def test_a_shifted_copy_is_detected():
+    rng = np.random.default_rng(3)
+    b = rng.integers(0, 25, size=(3, 20)).astype(float)
+    a = b + 3.0 + rng.normal(0, 1.0, size=b.shape)
+    result = stats.paired_difference(a, b)
+    assert result.p_value < 0.001
+    assert 2.0 < result.low < 3.0 < result.high < 4.0
+
+
+def test_noise_alone_is_not_significant():
+    rng = np.random.default_rng(5)
+    b = rng.normal(10, 3, size=(3, 20))
+    p_values = [
+        stats.paired_difference(b + rng.normal(0, 3, b.shape), b, seed=k).p_value for k in range(40)
+    ]
+    assert np.mean(np.array(p_values) < 0.05) <= 0.15  # about 5% false positives
+
+
+def test_sign_flip_p_matches_exact_enumeration():
+    d = np.array([[1.0, 2.0, -0.5, 3.0, 0.5, 1.5]])
+    observed = abs(d.mean())
+    patterns = np.array(list(itertools.product([-1.0, 1.0], repeat=d.size)))
+    exact = np.mean(np.abs(patterns @ d.ravel()) / d.size >= observed - 1e-12)
+    assert stats.sign_flip_p_value(d, draws=40000) == pytest.approx(exact, abs=0.01)
+
+
+def test_mismatched_cells_are_an_error():
+    with pytest.raises(ValueError, match="one shape"):
+        stats.paired_difference(np.zeros((2, 3)), np.zeros((2, 4)))

@@ -1,0 +1,89 @@
+"""`make study` at smoke scale: several policy seeds, paired comparisons, flights table."""
+
+import csv
+
+import mlflow
+import pytest
+
+from pipeline import study
+from pipeline.config import ConfigError
+from tests.conftest import tracking_uri
+
+MODELS = "eval.models=[expert,BC,BCE-UI1,BC-pose-vel]"
+LEVELS = "eval.levels=[[0.0,0.0],[1.5,2.5]]"
+
+
+@pytest.fixture(scope="module")
+def smoke_study(smoke_models):
+    overrides = [*smoke_models["overrides"], MODELS, LEVELS, "study.seeds=[0,1]", "study.tracks=2"]
+    with tracking_uri(smoke_models["uri"]):
+        result = study.main(overrides)
+    return {**smoke_models, "result": result}
+
+
+def read_csv(run_id: str, name: str) -> list[list[str]]:
+    text = mlflow.artifacts.load_text(f"runs:/{run_id}/{name}")
+    return list(csv.reader(text.splitlines()))
+
+
+def test_study_trains_each_seed_and_logs_a_study_run(smoke_study):
+    mlflow.set_tracking_uri(smoke_study["uri"])
+    run = mlflow.get_run(smoke_study["result"].run_id)
+    assert run.info.status == "FINISHED" and run.data.tags["stage"] == "study"
+    assert run.data.params["policy_seeds"] == "2"
+    # seed 0 reuses the runs of make train-ensemble, seed 1 trained its own
+    assert run.data.params["lineage.bc_run_id_seed0"] == smoke_study["policy_runs"]["bc"]
+    assert run.data.params["lineage.bc_run_id_seed1"] != smoke_study["policy_runs"]["bc"]
+    seed_of = mlflow.get_run(run.data.params["lineage.ensemble_run_id_seed1"]).data.params
+    assert seed_of["policy.seed"] == "1"
+    # 2 levels x 2 tracks: expert once, each learned model once per seed
+    # the ladder head trained too, per seed, on its own inputs
+    ladder = mlflow.get_run(run.data.params["lineage.bc_gate_pose_velocity_run_id_seed1"])
+    assert ladder.data.tags["inputs"] == "gate_pose+velocity"
+    assert ladder.data.params["policy.seed"] == "1"
+    # 2 levels x 2 tracks: expert once, each learned model once per seed
+    assert run.data.params["flights_total"] == str(2 * 2 * (1 + 3 * 2))
+
+
+def test_study_cells_span_seeds_and_tracks(smoke_study):
+    summary = smoke_study["result"].summary
+    assert summary[("BC", 1)]["gates_cells"].shape == (2, 2)
+    assert summary[("expert", 0)]["gates_cells"].shape == (1, 2)
+    for entry in summary.values():
+        assert entry["gates_ci_low"] <= entry["gates_mean"] <= entry["gates_ci_high"]
+
+
+def test_study_tables_parse_with_numeric_columns(smoke_study):
+    run_id = smoke_study["result"].run_id
+    flights = read_csv(run_id, "flights.csv")
+    header, rows = flights[0], flights[1:]
+    assert len(rows) == 28 and all(len(r) == len(header) for r in rows)
+    column = dict(zip(header, zip(*rows)))
+    assert {"BC", "BCE-UI1", "BC-pose-vel", "expert"} == set(column["model"])
+    assert all(0 <= int(g) <= 8 for g in column["gates_passed"])
+    assert all(float(v) == float(v) for v in column["end_along_m"])
+    table = read_csv(run_id, "table1.csv")
+    assert all(len(r) == len(table[0]) for r in table)
+    assert [r[0] for r in table[1:]] == ["expert", "BC", "BCE-UI1", "BC-pose-vel"]
+    index = table[0].index("gates_mean (1.5,2.5)")
+    assert all(0.0 <= float(r[index]) <= 8.0 for r in table[1:])
+    comparisons = read_csv(run_id, "comparisons.csv")
+    assert comparisons[0] == ["comparison", "level", "mean", "ci_low", "ci_high", "p_value"]
+    assert {r[0] for r in comparisons[1:]} == {"BCE-UI1 - BC"}
+    assert all(0.0 < float(r[5]) <= 1.0 for r in comparisons[1:])
+
+
+@pytest.mark.parametrize(
+    "override,match",
+    [
+        ("study.seeds=[]", "non-empty list"),
+        ("study.seeds=[0,0]", "repeats a seed"),
+        ("study.tracks=1", "at least 2"),
+        ("study.trials=0", "at least 1"),
+        ("eval.comparisons=[[BC,wizard]]", "eval.comparisons"),
+        ("eval.models=[BC,wizard]", "unknown eval.models"),
+    ],
+)
+def test_bad_study_input_before_any_work(override, match, mlflow_store):
+    with pytest.raises(ConfigError, match=match):
+        study.main(["scale=smoke", override])
