@@ -27,6 +27,7 @@ from pipeline.sim.track import validate_noise
 DATASET = "dagger"
 BASE = "policy.datasets=[policy]"
 AGGREGATE = f"policy.datasets=[policy,{DATASET}]"
+ROUND_EPISODES = 100_000  # episode ids of round r start at (r + 1) * this: unique over rounds
 
 
 def validate(cfg: DictConfig) -> None:
@@ -104,7 +105,7 @@ def write_aggregate(cfg: DictConfig, results: list[dict], round_index: int) -> d
             writer.append(previous)
         for r in results:
             frames = dict(r["frames"])
-            episode = (round_index + 1) * train_ensemble.EPISODE_STRIDE // 10 + r["job"].track
+            episode = (round_index + 1) * ROUND_EPISODES + r["job"].track
             frames["episode"] = np.full(len(frames["step"]), episode, dtype=np.int32)
             writer.append(frames)
             added += len(frames["step"])
