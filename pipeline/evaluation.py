@@ -29,7 +29,8 @@ from tqdm import tqdm
 from pipeline import stats, tracking
 from pipeline.config import ConfigError, as_dict
 from pipeline.data.normalisation import RangeNormaliser
-from pipeline.models.inputs import inputs_tag
+from pipeline.errors import StageInputError
+from pipeline.models.inputs import inputs_tag, validate_inputs
 from pipeline.models.predictive import (
     ACTIONS,
     LATENT,
@@ -127,6 +128,12 @@ def load_trained(
     for index, ids in enumerate(run_ids):
         for kind, inputs in needed:
             run_id, payload = load_policy_payload(cfg, kind, inputs, ids.get((kind, inputs)))
+            trained_on = validate_inputs(payload["policy"].get("inputs", LATENT))
+            if trained_on != inputs:
+                raise StageInputError(
+                    f"train-ensemble run {run_id} was trained on policy.inputs={list(trained_on)}, "
+                    f"the model needs {list(inputs)}; name a run trained on those inputs"
+                )
             heads[(kind, inputs, index)] = payload
             name = kind if inputs == LATENT else f"{kind}_{inputs_tag(inputs).replace('+', '_')}"
             suffix = "" if len(run_ids) == 1 else f"_seed{index}"
