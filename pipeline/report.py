@@ -206,6 +206,28 @@ def section_table1(page: Page, run: Run) -> None:
     )
 
 
+def section_study(page: Page, cfg: DictConfig) -> None:
+    """The latest `make study`: Table 1 over seeds and tracks, and the paired differences."""
+    page.heading("Study: Table 1 with several trainings and many tracks")
+    studies = top_level_runs(cfg, "study", limit=1)
+    if not studies:
+        page.note("No study at this scale yet: make study (not part of make all).")
+        return
+    run = studies[0]
+    params = run.data.params
+    page.note(
+        f"From study {run_label(run)}: {params.get('policy_seeds', '?')} training seeds "
+        f"(study.seeds={params.get('study.seeds', '?')}), {params.get('study.tracks', '?')} "
+        f"tracks x {params.get('study.trials', '?')} trials per level, "
+        f"policy.datasets={params.get('policy.datasets', '?')}; mean [95% two-way bootstrap "
+        "interval over tracks and seeds]."
+    )
+    page.markdown_table(run, "table1.md")
+    page.heading("Paired differences (same tracks and seeds; sign-flip permutation p)", 3)
+    page.markdown_table(run, "comparisons.md")
+    page.figure(run, "gates_by_level.png", "Gates by noise level, mean and 95% bootstrap CI")
+
+
 def section_sweeps(page: Page, cfg: DictConfig) -> None:
     page.heading("Sweeps (closed loop, mean [95% bootstrap CI])")
     latest: dict[str, Run] = {}
@@ -287,6 +309,7 @@ def main(overrides: list[str]) -> Path:
             f"store {tracking.tracking_uri(cfg)}; every number below is read from a logged run."
         )
         section_table1(page, evals[0])
+        section_study(page, cfg)
         section_sweeps(page, cfg)
         section_uncertainty(page, cfg)
         section_training(page, cfg)

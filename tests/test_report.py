@@ -48,7 +48,7 @@ def test_report_is_a_report_run_artifact(built):
     mlflow.set_tracking_uri(built["uri"])
     runs = mlflow.search_runs(
         experiment_names=["drone-racing"],
-        filter_string="tags.stage = 'report'",
+        filter_string=f"tags.stage = 'report' and params.`report.path` = '{built['path']}'",
         output_format="list",
     )
     assert len(runs) == 1 and runs[0].info.status == "FINISHED"

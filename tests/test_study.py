@@ -87,3 +87,18 @@ def test_study_tables_parse_with_numeric_columns(smoke_study):
 def test_bad_study_input_before_any_work(override, match, mlflow_store):
     with pytest.raises(ConfigError, match=match):
         study.main(["scale=smoke", override])
+
+
+def test_report_shows_the_latest_study(smoke_study, tmp_path):
+    from pipeline import eval as evaluate
+    from pipeline import report
+
+    out = tmp_path / "report.html"
+    with tracking_uri(smoke_study["uri"]):  # the report needs an eval run: the cheapest one
+        evaluate.main([*smoke_study["overrides"], "eval.models=[expert]", "eval.levels=[[0,0]]"])
+        report.main([*smoke_study["overrides"], f"report.path={out}"])
+    page = out.read_text()
+    start = page.index("Study: Table 1")
+    section = page[start : page.index("<h2", start + 1)]
+    assert smoke_study["result"].run_id in section
+    assert "<td>BC-pose-vel</td>" in section and "<td>BCE-UI1 - BC</td>" in section
