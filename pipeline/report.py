@@ -142,6 +142,16 @@ def markdown_table_html(markdown: str) -> str:
     return html_table(cells[0], cells[2:])
 
 
+def latest_or_note(page: Page, cfg: DictConfig, stage: str, missing: str) -> Run | None:
+    """The latest top-level finished run of `stage`, or None after noting `missing` (which
+    says what command produces it)."""
+    runs = top_level_runs(cfg, stage, limit=1)
+    if not runs:
+        page.note(missing)
+        return None
+    return runs[0]
+
+
 def run_label(run: Run) -> str:
     started = datetime.datetime.fromtimestamp(run.info.start_time / 1000, datetime.UTC)
     commit = run.data.tags.get("git_commit", "unknown")[:12]
@@ -209,11 +219,9 @@ def section_table1(page: Page, run: Run) -> None:
 def section_study(page: Page, cfg: DictConfig) -> None:
     """The latest `make study`: Table 1 over seeds and tracks, and the paired differences."""
     page.heading("Study: Table 1 with several trainings and many tracks")
-    studies = top_level_runs(cfg, "study", limit=1)
-    if not studies:
-        page.note("No study at this scale yet: make study (not part of make all).")
+    run = latest_or_note(page, cfg, "study", "No study at this scale yet: make study.")
+    if run is None:
         return
-    run = studies[0]
     params = run.data.params
     page.note(
         f"From study {run_label(run)}: {params.get('policy_seeds', '?')} training seeds "
@@ -247,11 +255,10 @@ def section_sweeps(page: Page, cfg: DictConfig) -> None:
 
 def section_uncertainty(page: Page, cfg: DictConfig) -> None:
     page.heading("Quality of the predictive uncertainty (labelled frames)")
-    runs = top_level_runs(cfg, "uncertainty", limit=1)
-    if not runs:
-        page.note("Not run at this scale yet: python -m pipeline.uncertainty (part of make eval).")
+    missing = "Not run at this scale yet: python -m pipeline.uncertainty (part of make eval)."
+    run = latest_or_note(page, cfg, "uncertainty", missing)
+    if run is None:
         return
-    run = runs[0]
     page.note(
         f"From uncertainty {run_label(run)}. Mean over command components, physical units; "
         "nominal = the policy set's validation episodes, heldout-RN-HN = expert flights on "
@@ -278,15 +285,14 @@ def section_training(page: Page, cfg: DictConfig) -> None:
 
 def section_bench(page: Page, cfg: DictConfig) -> None:
     page.heading("Benchmarks (make bench)")
-    runs = top_level_runs(cfg, "bench", limit=1)
-    if not runs:
-        page.note("No benchmark run at this scale yet: make bench.")
+    run = latest_or_note(page, cfg, "bench", "No benchmark run at this scale yet: make bench.")
+    if run is None:
         return
-    page.note(f"From bench {run_label(runs[0])}; ratios of two variants in one run, medians.")
-    if page.artifact(runs[0], "bench.md") is not None:
-        page.markdown_table(runs[0], "bench.md")
+    page.note(f"From bench {run_label(run)}; ratios of two variants in one run, medians.")
+    if page.artifact(run, "bench.md") is not None:
+        page.markdown_table(run, "bench.md")
     else:  # a run from before bench.md was logged
-        page.metrics_table(runs[0])
+        page.metrics_table(run)
 
 
 def main(overrides: list[str]) -> Path:
