@@ -12,6 +12,7 @@ of every round (`round<r>_<kind>_run_id`), the pilots' gates and the frames adde
 from __future__ import annotations
 
 import copy
+from pathlib import Path
 
 import mlflow
 import numpy as np
@@ -28,6 +29,10 @@ DATASET = "dagger"
 BASE = "policy.datasets=[policy]"
 AGGREGATE = f"policy.datasets=[policy,{DATASET}]"
 ROUND_EPISODES = 100_000  # episode ids of round r start at (r + 1) * this: unique over rounds
+
+
+def aggregate_path(cfg: DictConfig) -> Path:
+    return project_path(cfg.paths.datasets) / f"{DATASET}.h5"
 
 
 def validate(cfg: DictConfig) -> None:
@@ -88,7 +93,7 @@ def fly_round(cfg, overrides, round_index, run_ids) -> tuple[list[dict], dict[st
 
 def write_aggregate(cfg: DictConfig, results: list[dict], round_index: int) -> dict[str, float]:
     """dagger.h5 := the frames of earlier rounds (round > 0) + this round's, written atomically."""
-    path = project_path(cfg.paths.datasets) / f"{DATASET}.h5"
+    path = aggregate_path(cfg)
     size = (cfg.sim.camera.height, cfg.sim.camera.width)
     previous = None
     if round_index > 0:
@@ -134,8 +139,7 @@ def main(overrides: list[str]) -> dict[str, str]:
             mlflow.log_params(
                 {f"round{round_index + 1}_{kind}_run_id": rid for kind, rid in ids.items()}
             )
-        path = project_path(cfg.paths.datasets) / f"{DATASET}.h5"
-        mlflow.log_param("dagger_content_hash", content_hash(path))
+        mlflow.log_param("dagger_content_hash", content_hash(aggregate_path(cfg)))
     return ids
 
 
