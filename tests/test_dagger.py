@@ -40,7 +40,8 @@ def test_aggregate_grows_and_final_policies_train_on_it(smoke_dagger):
     assert len({params[f"round{r}_bc_run_id"] for r in range(3)}) == 3
     final = mlflow.get_run(smoke_dagger["final"]["ensemble"]).data.params
     assert final["policy.datasets"] == "['policy', 'dagger']"
-    assert final["lineage.dataset_hash"] != params.get("round0_dataset_hash", "")
+    first = mlflow.get_run(params["round0_ensemble_run_id"]).data.params
+    assert final["lineage.dataset_hash"] != first["lineage.dataset_hash"]  # trained on more data
 
 
 @pytest.mark.parametrize(
