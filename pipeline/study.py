@@ -1,8 +1,9 @@
 """`make study`: every model trained with several seeds, flown on many seeded tracks.
 
 Usage: python -m pipeline.study [scale=smoke] [study.seeds=[0,1,2]] [study.tracks=20]
-       [eval.models=[BC,BCE-UI5]] [eval.levels=[[1,2]]]
-For each policy seed s it trains (or reuses) the train-ensemble runs with policy.seed=s, then
+       [study.datasets=[policy,dagger]] [eval.models=[BC,BCE-UI5]] [eval.levels=[[1,2]]]
+For each policy seed s it trains (or reuses) the train-ensemble runs with policy.seed=s on
+study.datasets (by default the expert flights and make dagger's on-policy frames), then
 flies eval.models on eval.levels, study.tracks tracks x study.trials trials per level, and logs
 run stage=study: Table 1 with bootstrap intervals over tracks and seeds, the paired
 differences of eval.comparisons with permutation p-values, and flights.csv.
@@ -28,6 +29,11 @@ def validate_study(cfg: DictConfig) -> list[int]:
         raise ConfigError(f"study.seeds must be integers, got {seeds!r}")
     if len(set(seeds)) != len(seeds):
         raise ConfigError(f"study.seeds repeats a seed: {seeds!r}")
+    datasets = OmegaConf.to_container(cfg.study.datasets)
+    if not isinstance(datasets, list) or not datasets:
+        raise ConfigError(
+            f"study.datasets must be a non-empty list of dataset names, got {datasets!r}"
+        )
     if cfg.study.tracks < 2:
         raise ConfigError(
             f"study.tracks must be at least 2 (intervals resample tracks), got {cfg.study.tracks}"
@@ -41,6 +47,9 @@ def main(overrides: list[str]) -> EvalResult:
     """Train every policy seed (reusing finished runs), fly the study, log stage=study."""
     cfg = load_config(overrides)
     seeds = validate_study(cfg)
+    # Every training reads study.datasets; the study run's params say so too.
+    datasets = f"policy.datasets=[{','.join(cfg.study.datasets)}]"
+    OmegaConf.update(cfg, "policy.datasets", list(cfg.study.datasets))
     specs = model_specs(cfg)
     heads: dict[tuple[str, ...], set[str]] = {}
     for spec in specs.values():
@@ -53,6 +62,7 @@ def main(overrides: list[str]) -> EvalResult:
             trained = train_ensemble.main(
                 [
                     *overrides,
+                    datasets,
                     f"policy.seed={seed}",
                     f"policy.inputs=[{','.join(inputs)}]",
                     f"policy.kinds=[{','.join(sorted(kinds))}]",

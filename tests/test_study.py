@@ -16,6 +16,7 @@ LEVELS = "eval.levels=[[0.0,0.0],[1.5,2.5]]"
 @pytest.fixture(scope="module")
 def smoke_study(smoke_models):
     overrides = [*smoke_models["overrides"], MODELS, LEVELS, "study.seeds=[0,1]", "study.tracks=2"]
+    overrides.append("study.datasets=[policy]")  # smoke_models trained without make dagger
     with tracking_uri(smoke_models["uri"]):
         result = study.main(overrides)
     return {**smoke_models, "result": result}
@@ -77,6 +78,7 @@ def test_study_tables_parse_with_numeric_columns(smoke_study):
     "override,match",
     [
         ("study.seeds=[]", "non-empty list"),
+        ("study.datasets=[]", "study.datasets"),
         ("study.seeds=[0,0]", "repeats a seed"),
         ("study.tracks=1", "at least 2"),
         ("study.trials=0", "at least 1"),

@@ -15,7 +15,8 @@ policy:
   images: 40000          # frames of expert flights; the CM-VAE trains on them too (vae.flight_frames)
   laps: 2                # laps per episode; each episode flies a freshly drawn noisy track
   radius_noise: 1.0
-  height_noise: 1.0
+  height_noise: 2.0      # gate-to-gate climbs up to 2 m: the policies fail wherever a climb exceeds
+                         # what their flights showed (README, "Flying the noisy tracks")
   perturbation:          # Ornstein-Uhlenbeck noise on the executed command; labels stay the expert's
     sigma: [0.6, 0.6, 0.3, 0.25]
     tau_s: 0.5           # noise correlation time

@@ -2,6 +2,7 @@
 # once per policy seed (train-ensemble with policy.seed=s; finished runs are reused) and flown on
 # `tracks` seeded tracks per level of eval.levels, the same tracks and motor noise for every model
 # and seed. Intervals resample tracks and seeds (pipeline/stats.py); eval.comparisons are paired.
+datasets: [policy, dagger] # policy.datasets of every training: make all's policies (after make dagger)
 seeds: [0, 1, 2]         # policy.seed of each training; at least one
 tracks: 20               # per level; at least 2
 trials: 1

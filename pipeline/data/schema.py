@@ -171,7 +171,8 @@ def require_dataset(
     """
     path = Path(directory) / f"{name or kind}.h5"
     if not path.exists():
-        raise StageInputError(f"no {kind} dataset at {path}; run `make collect SCALE={scale}`")
+        target = "dagger" if name == "dagger" else "collect"  # the stage that writes the file
+        raise StageInputError(f"no {kind} dataset at {path}; run `make {target} SCALE={scale}`")
     open_dataset(path, kind, image_size).close()
     return path
 
