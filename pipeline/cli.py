@@ -5,10 +5,11 @@ from __future__ import annotations
 import sys
 from collections.abc import Callable
 
+from pipeline import interrupts
 from pipeline.data.schema import DatasetError
-from pipeline.errors import ConfigError, StageInputError
+from pipeline.errors import BusyError, ConfigError, StageInputError
 
-EXPECTED_ERRORS = (ConfigError, DatasetError, StageInputError)
+EXPECTED_ERRORS = (BusyError, ConfigError, DatasetError, StageInputError)
 
 
 def run(main: Callable[[list[str]], object], argv: list[str] | None = None) -> None:
@@ -17,8 +18,20 @@ def run(main: Callable[[list[str]], object], argv: list[str] | None = None) -> N
         print((main.__doc__ or "").strip())
         print("\nOverrides use Hydra syntax: key=value, e.g. scale=smoke collect.seed=3")
         return
+    interrupts.install()
     try:
         main(overrides)
     except EXPECTED_ERRORS as error:
         print(f"error: {error}", file=sys.stderr)
         sys.exit(2)
+    except (KeyboardInterrupt, SystemExit) as error:
+        signum = interrupts.received()
+        if signum is None:  # an ordinary sys.exit, not a stop request
+            raise
+        del error
+        print(
+            f"error: stopped by {signum.name}; its MLflow run is marked KILLED and nothing "
+            "half-written was kept: run the same command again to resume or redo it",
+            file=sys.stderr,
+        )
+        sys.exit(128 + int(signum))

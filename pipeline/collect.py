@@ -22,7 +22,7 @@ import yaml
 from omegaconf import DictConfig
 from tqdm import tqdm
 
-from pipeline import cli, tracking
+from pipeline import cli, locking, tracking
 from pipeline.config import ConfigError, as_dict, ensure_writable_dir, load_config, project_path
 from pipeline.data import collect as units
 from pipeline.data.plots import image_grid
@@ -33,6 +33,7 @@ from pipeline.data.schema import (
     content_hash,
     heldout_name,
     open_dataset,
+    verify,
 )
 from pipeline.sim.factory import build_expert, build_track
 from pipeline.sim.world import SimConfig
@@ -177,11 +178,21 @@ def collect_episodes(plain: dict, writer: DatasetWriter, pool, target: Target) -
 
 
 def reusable(path: Path, kind: str, wanted_hash: str) -> bool:
+    """True when `path` holds this config's data intact (every chunk read, content hash equal);
+    a damaged file is reported in one line and collected again."""
+    if not path.exists():
+        return False
     try:
         with open_dataset(path, kind) as file:
-            return str(file.attrs.get("config_hash", "")) == wanted_hash
-    except DatasetError:
+            if str(file.attrs.get("config_hash", "")) != wanted_hash:
+                return False
+        start = time.perf_counter()
+        verify(path)
+    except DatasetError as error:
+        print(f"{path.name}: not reused: {error}; collecting it again")
         return False
+    print(f"{path.name}: verified in {time.perf_counter() - start:.1f} s")
+    return True
 
 
 def main(overrides: list[str]) -> dict[str, Path]:
@@ -190,15 +201,27 @@ def main(overrides: list[str]) -> dict[str, Path]:
     validate(cfg)
     out_dir = ensure_writable_dir(project_path(cfg.paths.datasets))
     plain = as_dict(cfg)
-    workers = plain["collect"]["workers"]
-    image_size = (plain["sim"]["camera"]["height"], plain["sim"]["camera"]["width"])
     files = targets(plain)
     paths = {t.name: out_dir / f"{t.name}.h5" for t in files}
-    todo = [
-        t
-        for t in files
-        if cfg.force or not reusable(paths[t.name], t.kind, config_hash(t.config_yaml))
-    ]
+    with locking.exclusive(out_dir / ".lock", f"{out_dir} (a collect or dagger of this scale)"):
+        for stale in sorted(out_dir.glob("*.h5.tmp")):  # left by a hard-killed writer
+            print(f"removing {stale} (left by an interrupted collection)")
+            stale.unlink()
+        todo = [
+            t
+            for t in files
+            if cfg.force or not reusable(paths[t.name], t.kind, config_hash(t.config_yaml))
+        ]
+        collect_targets(cfg, plain, files, todo, paths)
+    return paths
+
+
+def collect_targets(
+    cfg: DictConfig, plain: dict, files: list[Target], todo: list[Target], paths: dict[str, Path]
+) -> None:
+    """Write the `todo` targets (reusing the others) inside one stage run."""
+    workers = plain["collect"]["workers"]
+    image_size = (plain["sim"]["camera"]["height"], plain["sim"]["camera"]["width"])
     with tracking.stage_run(cfg, "collect"):
         pool = None
         if todo and workers > 1:
@@ -236,7 +259,6 @@ def main(overrides: list[str]) -> dict[str, Path]:
             if pool is not None:
                 pool.terminate()
                 pool.join()
-    return paths
 
 
 def log_dataset(path: Path, name: str, kind: str) -> None:

@@ -18,7 +18,7 @@ import mlflow
 import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
-from pipeline import cli, evaluation, tracking, train_ensemble
+from pipeline import cli, evaluation, locking, tracking, train_ensemble
 from pipeline.config import ConfigError, as_dict, load_config, project_path
 from pipeline.data.schema import DatasetWriter, content_hash, open_dataset
 from pipeline.models.predictive import LATENT
@@ -125,7 +125,11 @@ def main(overrides: list[str]) -> dict[str, str]:
     cfg = load_config(overrides)
     validate(cfg)
     train_ensemble.validate(cfg)
-    with tracking.stage_run(cfg, "dagger") as run:
+    lock = aggregate_path(cfg).parent / ".lock"
+    with (
+        locking.exclusive(lock, f"{lock.parent} (a collect or dagger of this scale)"),
+        tracking.stage_run(cfg, "dagger") as run,
+    ):
         parent = run.info.run_id
         ids = train_ensemble.main([*overrides, BASE], parent_run_id=parent)
         mlflow.log_params({f"round0_{kind}_run_id": rid for kind, rid in ids.items()})

@@ -7,3 +7,7 @@ class ConfigError(ValueError):
 
 class StageInputError(RuntimeError):
     """An earlier stage's output is missing; the message names the make target to run."""
+
+
+class BusyError(RuntimeError):
+    """Another process is writing the same outputs (see `pipeline.locking`)."""

@@ -1,23 +1,29 @@
 """MLflow bookkeeping shared by every stage: where the store is and how a stage run is opened.
 
 Each stage runs inside `stage_run(cfg, "collect")`: experiment `tracking.experiment`, tags
-`stage`, `scale` and `git_commit`, the resolved config flattened into params. An exception
-inside the block leaves the run marked FAILED (MLflow's ActiveRun does this on exit).
+`stage`, `scale`, `git_commit`, `host` and `pid`, the resolved config flattened into params. An
+exception inside the block leaves the run FAILED (MLflow's ActiveRun does this on exit), a
+SIGTERM or SIGINT leaves it KILLED, and a run whose process died without closing it is marked
+KILLED by the next stage run of its scale on the same host.
 """
 
 from __future__ import annotations
 
 import contextlib
 import os
+import socket
 import subprocess
 from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
 import mlflow
+import torch
 from mlflow.entities import Run
+from mlflow.tracking import MlflowClient
 from omegaconf import DictConfig, OmegaConf
 
+from pipeline import interrupts
 from pipeline.config import PROJECT_ROOT
 
 MAX_PARAMS_PER_BATCH = 100
@@ -50,6 +56,23 @@ def checkpoint_dir(cfg: DictConfig, name: str) -> Path:
         else PROJECT_ROOT / "mlruns"
     )
     return root / "checkpoints" / cfg.scale.name / name
+
+
+def resume_point(ckpt_dir: Path, force: bool) -> str | None:
+    """`last.ckpt` of an interrupted training if it loads (weights only), else None.
+
+    A checkpoint cut short by a hard kill is deleted with a note, so the rerun trains from the
+    start instead of failing on it every time."""
+    last = ckpt_dir / "last.ckpt"
+    if force or not last.exists():
+        return None
+    try:
+        torch.load(last, map_location="cpu", weights_only=True)
+    except Exception as error:  # truncated zip, bad pickle: any reason means unusable
+        print(f"discarding damaged checkpoint {last} ({type(error).__name__}); training afresh")
+        last.unlink()
+        return None
+    return str(last)
 
 
 def setup(cfg: DictConfig) -> str:
@@ -114,17 +137,65 @@ def stage_run(
     parent_run_id: str | None = None,
     tags: Mapping[str, str] | None = None,
 ) -> Iterator[mlflow.ActiveRun]:
-    setup(cfg)
-    all_tags = {"stage": stage, "scale": cfg.scale.name, "git_commit": git_commit()}
+    """One MLflow run around a stage; KILLED if a signal stops it (FAILED on an error)."""
+    experiment_id = setup(cfg)
+    mark_orphans(experiment_id, cfg.scale.name)
+    all_tags = {
+        "stage": stage,
+        "scale": cfg.scale.name,
+        "git_commit": git_commit(),
+        "host": socket.gethostname(),
+        "pid": str(os.getpid()),
+    }
     all_tags.update(tags or {})
-    with mlflow.start_run(
-        run_name=run_name or stage,
-        parent_run_id=parent_run_id,
-        nested=parent_run_id is not None,
-        tags=all_tags,
-    ) as run:
-        log_config(cfg)
-        yield run
+    run_id = None
+    try:
+        with mlflow.start_run(
+            run_name=run_name or stage,
+            parent_run_id=parent_run_id,
+            nested=parent_run_id is not None,
+            tags=all_tags,
+        ) as run:
+            run_id = run.info.run_id
+            log_config(cfg)
+            yield run
+    except BaseException:
+        if run_id is not None and interrupts.received() is not None:
+            MlflowClient().set_terminated(run_id, "KILLED")
+        raise
+
+
+def process_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # someone else's process: alive
+        return True
+    return True
+
+
+def mark_orphans(experiment_id: str, scale: str) -> list[str]:
+    """Mark KILLED the RUNNING runs of `scale` whose process on this host is gone (SIGKILL,
+    power loss): nothing else would ever end them. Returns their ids."""
+    host = socket.gethostname()
+    runs = mlflow.search_runs(
+        [experiment_id],
+        filter_string=(
+            f"tags.scale = '{scale}' and tags.host = '{host}' and attributes.status = 'RUNNING'"
+        ),
+        output_format="list",
+    )
+    orphans = [
+        run.info.run_id
+        for run in runs
+        if run.data.tags.get("pid", "").isdigit() and not process_alive(int(run.data.tags["pid"]))
+    ]
+    client = MlflowClient()
+    for run_id in orphans:
+        client.set_terminated(run_id, "KILLED")
+        print(f"marked run {run_id} KILLED: its process ended without closing it")
+    return orphans
 
 
 def latest_finished_run(cfg: DictConfig, stage: str, extra_filter: str = "") -> Run | None:

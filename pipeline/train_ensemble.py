@@ -21,7 +21,7 @@ from lightning.pytorch.loggers import MLFlowLogger
 from omegaconf import DictConfig, OmegaConf
 from torch.utils.data import DataLoader, TensorDataset
 
-from pipeline import cli, tracking
+from pipeline import cli, locking, tracking
 from pipeline.config import (
     ConfigError,
     load_config,
@@ -29,6 +29,7 @@ from pipeline.config import (
     require_fraction,
     require_positive,
 )
+from pipeline.data.datamodule import EpochSampler, own_generator
 from pipeline.data.dataset import images_to_tensor
 from pipeline.data.normalisation import RangeNormaliser
 from pipeline.data.schema import (
@@ -45,6 +46,7 @@ from pipeline.models.mixture import mixture_moments
 from pipeline.models.policies import PolicyEnsemble, bc_mlp
 from pipeline.models.policy_module import POLICY_KINDS, PolicyModule, sample_latent
 from pipeline.models.store import find_run, load_weights, save_weights
+from pipeline.models.training import EpochSeed
 from pipeline.sim.geometry import COMMAND_FIELDS, COMMAND_UNITS
 from pipeline.train_vae import load_cmvae
 
@@ -196,28 +198,36 @@ def train_policy(
 ) -> str:
     mu, logvar, target = tensors
     train_idx, val_idx = (torch.from_numpy(i) for i in split)
-    L.seed_everything(policy["seed"] + (0 if kind == "bc" else 1), workers=True)
+    seed = policy["seed"] + (0 if kind == "bc" else 1)
+    L.seed_everything(seed, workers=True)
     train = DataLoader(
         TensorDataset(mu[train_idx], logvar[train_idx], target[train_idx]),
         batch_size=policy["batch_size"],
-        shuffle=True,
+        sampler=EpochSampler(len(train_idx), policy["seed"]),
         drop_last=len(train_idx) > policy["batch_size"],
-        generator=torch.Generator().manual_seed(policy["seed"]),
+        generator=own_generator(seed),
     )
-    val = DataLoader(TensorDataset(mu[val_idx], logvar[val_idx], target[val_idx]), batch_size=1024)
+    val = DataLoader(
+        TensorDataset(mu[val_idx], logvar[val_idx], target[val_idx]),
+        batch_size=1024,
+        generator=own_generator(seed),
+    )
     module = PolicyModule(kind, policy, mu.shape[1])
     ckpt_dir = tracking.checkpoint_dir(cfg, f"train-{kind}-{key}")
-    last = ckpt_dir / "last.ckpt"
-    resume = str(last) if last.exists() and not cfg.force else None
+    resume = tracking.resume_point(ckpt_dir, cfg.force)
     monitor = "bc_val_mse" if kind == "bc" else "val_nll"
     epochs = policy["bc_epochs"] if kind == "bc" else policy["epochs"]
-    with tracking.stage_run(
-        cfg,
-        "train-ensemble",
-        run_name=f"train-{kind}",
-        parent_run_id=parent_run_id,
-        tags={"policy": kind, "inputs": inputs_tag(policy["inputs"])},
-    ) as run:
+    lock = ckpt_dir.with_name(ckpt_dir.name + ".lock")
+    with (
+        locking.exclusive(lock, f"checkpoints {ckpt_dir}"),
+        tracking.stage_run(
+            cfg,
+            "train-ensemble",
+            run_name=f"train-{kind}",
+            parent_run_id=parent_run_id,
+            tags={"policy": kind, "inputs": inputs_tag(policy["inputs"])},
+        ) as run,
+    ):
         mlflow.log_params(
             {
                 "run_key": key,
@@ -240,7 +250,7 @@ def train_policy(
             accelerator="auto",
             devices=1,
             logger=logger,
-            callbacks=[best],
+            callbacks=[best, EpochSeed(seed)],
             log_every_n_steps=50,
             enable_model_summary=False,
             default_root_dir=str(ckpt_dir),

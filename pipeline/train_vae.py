@@ -21,7 +21,7 @@ from lightning.pytorch.callbacks import ModelCheckpoint
 from lightning.pytorch.loggers import MLFlowLogger
 from omegaconf import DictConfig, OmegaConf
 
-from pipeline import cli, tracking
+from pipeline import cli, locking, tracking
 from pipeline.config import (
     ConfigError,
     load_config,
@@ -42,6 +42,7 @@ from pipeline.data.schema import (
 from pipeline.models import plots
 from pipeline.models.cmvae import CMVAE
 from pipeline.models.store import find_run, load_weights, save_weights
+from pipeline.models.training import EpochSeed
 from pipeline.models.vae_module import CMVAEModule, flight_frame_errors
 from pipeline.sim.geometry import GATE_POSE_FIELDS, gate_in_view
 
@@ -102,8 +103,7 @@ def main(overrides: list[str]) -> str:
             )
             return done.info.run_id
     ckpt_dir = tracking.checkpoint_dir(cfg, f"train-vae-{key}")
-    last = ckpt_dir / "last.ckpt"
-    resume = str(last) if last.exists() and not cfg.force else None
+    resume = tracking.resume_point(ckpt_dir, cfg.force)
     collect_run = tracking.latest_finished_run(
         cfg, "collect", f"params.perception_content_hash = '{hashes['perception']}'"
     )
@@ -120,7 +120,10 @@ def main(overrides: list[str]) -> str:
     )
     module = CMVAEModule(vae, OmegaConf.to_container(cfg.normalisation.gate_pose))
     precision = auto_precision(vae["precision"])
-    with tracking.stage_run(cfg, "train-vae") as run:
+    with (
+        locking.exclusive(ckpt_dir.with_name(ckpt_dir.name + ".lock"), f"checkpoints {ckpt_dir}"),
+        tracking.stage_run(cfg, "train-vae") as run,
+    ):
         mlflow.log_params(
             {
                 "run_key": key,
@@ -146,7 +149,7 @@ def main(overrides: list[str]) -> str:
             devices=1,
             precision=precision,
             logger=logger,
-            callbacks=[best],
+            callbacks=[best, EpochSeed(vae["seed"])],
             deterministic=False,
             log_every_n_steps=50,
             enable_model_summary=False,

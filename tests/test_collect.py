@@ -1,8 +1,10 @@
 """`make collect` at smoke scale, through the real MLflow store in a temporary directory."""
 
 import json
+import shutil
 import subprocess
 import sys
+from pathlib import Path
 
 import h5py
 import mlflow
@@ -12,10 +14,12 @@ import torch
 import yaml
 from torch.utils.data import DataLoader
 
-from pipeline import collect
+from pipeline import collect, locking
 from pipeline.config import ConfigError, load_config
 from pipeline.data.dataset import RacingDataset
-from pipeline.data.schema import content_hash, open_dataset
+from pipeline.data.schema import content_hash, open_dataset, verify
+from pipeline.errors import BusyError
+from tests.test_schema import DAMAGE, flip_chunk_bytes
 
 
 def test_files_and_counts(smoke_data):
@@ -182,7 +186,75 @@ def test_inspect_command(smoke_data, tmp_path):
     proc = subprocess.run(
         [sys.executable, "-m", "pipeline.data", "inspect", str(bad)], capture_output=True, text=True
     )
-    assert proc.returncode == 2 and "not an HDF5 file" in proc.stderr
+    assert proc.returncode == 2 and "not a readable HDF5 file" in proc.stderr
+
+
+def test_inspect_reports_damage_in_one_line_and_writes_its_grid_outside_a_read_only_folder(
+    smoke_data, tmp_path
+):
+    folder = tmp_path / "read-only"
+    folder.mkdir()
+    copy = folder / "policy.h5"
+    shutil.copy(smoke_data["paths"]["policy"], copy)
+    folder.chmod(0o555)
+    try:
+        proc = subprocess.run(
+            [sys.executable, "-m", "pipeline.data", "inspect", str(copy)],
+            capture_output=True,
+            text=True,
+        )
+        assert proc.returncode == 0, proc.stderr
+        assert Path(json.loads(proc.stdout)["grid"]).exists()
+    finally:
+        folder.chmod(0o755)
+    flip_chunk_bytes(copy, "commands")
+    proc = subprocess.run(
+        [sys.executable, "-m", "pipeline.data", "inspect", str(copy)],
+        capture_output=True,
+        text=True,
+    )
+    assert proc.returncode == 2 and proc.stderr.count("\n") == 1
+    assert "is damaged" in proc.stderr and "force=true" in proc.stderr
+
+
+SMALL = [
+    "scale=smoke",
+    "collect.workers=1",
+    "collect.perception.images=50",
+    "collect.policy.images=50",
+]
+
+
+@pytest.mark.parametrize("damage", ["flipped chunk bytes", "ragged columns", "changed values"])
+def test_a_damaged_dataset_is_never_reused_and_comes_back_identical(damage, tmp_path, mlflow_store):
+    target = tmp_path / "data"
+    paths = collect.main([*SMALL, f"paths.datasets={target}"])
+    original = verify(paths["policy"])
+    corrupt, _ = DAMAGE[damage]
+    corrupt(paths["policy"], "images")
+    (target / "perception.h5.tmp").write_bytes(b"left by a killed writer")
+    collect.main([*SMALL, f"paths.datasets={target}"])
+    assert verify(paths["policy"]) == original
+    assert not list(target.glob("*.tmp"))
+    mlflow.set_tracking_uri(mlflow_store)
+    latest = mlflow.search_runs(
+        experiment_names=["drone-racing"],
+        order_by=["attributes.start_time DESC"],
+        output_format="list",
+    )[0]
+    assert latest.data.metrics["policy_reused"] == 0
+    assert latest.data.metrics["perception_reused"] == 1
+
+
+def test_a_second_collect_of_the_same_folder_is_refused_in_one_line(tmp_path, mlflow_store):
+    target = tmp_path / "data"
+    with (
+        locking.exclusive(target / ".lock", "test holder"),
+        pytest.raises(BusyError, match="in use by pid"),
+    ):
+        collect.main([*SMALL, f"paths.datasets={target}"])
+    mlflow.set_tracking_uri(mlflow_store)
+    assert mlflow.search_runs(search_all_experiments=True, output_format="list") == []
 
 
 def test_torch_dataset_in_worker_processes(smoke_data):

@@ -2,7 +2,14 @@ import h5py
 import numpy as np
 import pytest
 
-from pipeline.data.schema import DatasetError, DatasetWriter, content_hash, open_dataset
+from pipeline.data.schema import (
+    COLUMNS,
+    DatasetError,
+    DatasetWriter,
+    content_hash,
+    open_dataset,
+    verify,
+)
 
 
 def batch(n, seed=0):
@@ -12,6 +19,12 @@ def batch(n, seed=0):
         "gate_pose": rng.normal(size=(n, 4)).astype(np.float32),
         "episode": np.zeros(n, dtype=np.int32),
     }
+
+
+def check(*args) -> None:
+    """Open and close a dataset: the checks of `open_dataset`."""
+    with open_dataset(*args):
+        pass
 
 
 def test_round_trip(tmp_path):
@@ -45,8 +58,8 @@ def test_interrupted_write_leaves_nothing_and_keeps_the_old_file(tmp_path):
 def test_not_hdf5(tmp_path):
     path = tmp_path / "x.h5"
     path.write_text("hello")
-    with pytest.raises(DatasetError, match="not an HDF5 file"):
-        open_dataset(path)
+    with pytest.raises(DatasetError, match="not a readable HDF5 file"):
+        check(path)
 
 
 def test_foreign_hdf5(tmp_path):
@@ -54,7 +67,7 @@ def test_foreign_hdf5(tmp_path):
     with h5py.File(path, "w") as f:
         f["data"] = np.zeros(3)
     with pytest.raises(DatasetError, match="not a dataset of this pipeline"):
-        open_dataset(path)
+        check(path)
 
 
 def test_wrong_version_kind_and_size(tmp_path):
@@ -62,20 +75,115 @@ def test_wrong_version_kind_and_size(tmp_path):
     with DatasetWriter(path, "perception", (64, 64), {"seed": 0}) as writer:
         writer.append(batch(1))
     with pytest.raises(DatasetError, match="is a perception dataset, expected policy"):
-        open_dataset(path, "policy")
+        check(path, "policy")
     with pytest.raises(DatasetError, match="64x64 images, expected 32x32"):
-        open_dataset(path, "perception", (32, 32))
+        check(path, "perception", (32, 32))
     with h5py.File(path, "a") as f:
         f.attrs["schema_version"] = 99
     with pytest.raises(DatasetError, match="schema version 99"):
-        open_dataset(path)
+        check(path)
 
 
 def test_missing_file_and_bad_batch(tmp_path):
     with pytest.raises(DatasetError, match="no dataset at"):
-        open_dataset(tmp_path / "nope.h5")
+        check(tmp_path / "nope.h5")
     with (
         pytest.raises(DatasetError, match="schema"),
         DatasetWriter(tmp_path / "p.h5", "perception", (64, 64), {}) as w,
     ):
         w.append({"images": batch(1)["images"]})
+
+
+def policy_batch(n, seed=0):
+    rng = np.random.default_rng(seed)
+    out = batch(n, seed)
+    out.update(
+        commands=rng.normal(size=(n, 4)).astype(np.float32),
+        executed=rng.normal(size=(n, 4)).astype(np.float32),
+        state=rng.normal(size=(n, 12)).astype(np.float32),
+        step=np.arange(n, dtype=np.int32),
+    )
+    return out
+
+
+def written(tmp_path, kind, n=40):
+    path = tmp_path / f"{kind}.h5"
+    rows = batch(n) if kind == "perception" else policy_batch(n)
+    with DatasetWriter(path, kind, (64, 64), {"seed": 0}) as writer:
+        writer.append(rows)
+    return path
+
+
+def test_stored_hash_is_the_recomputed_one_and_depends_on_the_values(tmp_path):
+    path = written(tmp_path, "policy")
+    assert verify(path) == content_hash(path)
+    other = tmp_path / "other.h5"
+    rows = policy_batch(40)
+    rows["commands"][7, 2] += 1.0
+    with DatasetWriter(other, "policy", (64, 64), {"seed": 0}) as writer:
+        writer.append(rows)
+    assert content_hash(other) != content_hash(path)
+
+
+def flip_chunk_bytes(path, column):
+    """Invert 16 bytes in the middle of the column's first stored chunk."""
+    with h5py.File(path, "r") as file:
+        info = file[column].id.get_chunk_info(0)
+    offset = info.byte_offset + info.size // 2
+    with open(path, "r+b") as raw:
+        raw.seek(offset)
+        original = raw.read(16)
+        raw.seek(offset)
+        raw.write(bytes(255 - b for b in original))
+
+
+def make_ragged(path, column):
+    with h5py.File(path, "a") as file:
+        file[column].resize(len(file[column]) // 2, axis=0)
+
+
+def truncate(path, column):
+    with open(path, "r+b") as raw:
+        raw.truncate(path.stat().st_size // 2)
+
+
+def foreign(path, column):
+    path.unlink()
+    with h5py.File(path, "w") as file:
+        file[column] = np.zeros(3)
+
+
+def change_value(path, column):
+    """Values rewritten through HDF5 itself (checksums stay valid): only the hash can tell."""
+    with h5py.File(path, "a") as file:
+        file[column][0] = file[column][0] + 1
+
+
+DAMAGE = {
+    "flipped chunk bytes": (flip_chunk_bytes, "is damaged"),
+    "ragged columns": (make_ragged, "differ in length"),
+    "truncated file": (truncate, "not a readable HDF5 file"),
+    "foreign file": (foreign, "not a dataset of this pipeline"),
+    "changed values": (change_value, "content hash"),
+}
+
+
+@pytest.mark.parametrize("kind", list(COLUMNS))
+@pytest.mark.parametrize("damage", list(DAMAGE))
+def test_every_damage_is_one_line_error_naming_force(tmp_path, kind, damage):
+    path = written(tmp_path, kind)
+    corrupt, match = DAMAGE[damage]
+    corrupt(path, "gate_pose")
+    with pytest.raises(DatasetError, match=match) as caught:
+        verify(path)
+    message = str(caught.value)
+    assert "\n" not in message
+    if damage != "foreign file":
+        assert "force=true" in message
+
+
+def test_reading_a_damaged_chunk_inside_open_dataset_is_a_dataset_error(tmp_path):
+    path = written(tmp_path, "perception")
+    flip_chunk_bytes(path, "images")
+    with pytest.raises(DatasetError, match="is damaged"), open_dataset(path) as file:
+        file["images"][:]

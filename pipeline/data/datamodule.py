@@ -10,15 +10,16 @@ until the training step converts them on the training device.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 
 import lightning as L
 import numpy as np
 import torch
-from torch.utils.data import DataLoader, TensorDataset
+from torch.utils.data import DataLoader, Sampler, TensorDataset
 
 from pipeline.data.schema import open_dataset
+from pipeline.seeding import derive_seed
 
 
 def load_columns(
@@ -39,6 +40,30 @@ def split_indices(count: int, val_fraction: float, seed: int) -> tuple[np.ndarra
     order = np.random.default_rng(seed).permutation(count)
     n_val = max(1, int(round(val_fraction * count)))
     return np.sort(order[n_val:]), np.sort(order[:n_val])
+
+
+def own_generator(seed: int) -> torch.Generator:
+    """For a DataLoader: without one, creating its iterator draws from torch's global generator,
+    at a moment that differs between a fresh and a resumed training."""
+    return torch.Generator().manual_seed(seed)
+
+
+class EpochSampler(Sampler[int]):
+    """A shuffled order drawn from (seed, epoch), not from one generator's running state, so
+    that a resumed training replays epoch k's order (Lightning calls `set_epoch` every epoch)."""
+
+    def __init__(self, size: int, seed: int):
+        self.size, self.seed, self.epoch = size, seed, 0
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = epoch
+
+    def __iter__(self) -> Iterator[int]:
+        generator = torch.Generator().manual_seed(derive_seed(self.seed, "epoch", self.epoch))
+        yield from torch.randperm(self.size, generator=generator).tolist()
+
+    def __len__(self) -> int:
+        return self.size
 
 
 class InMemoryDataModule(L.LightningDataModule):
@@ -73,13 +98,17 @@ class InMemoryDataModule(L.LightningDataModule):
         return DataLoader(
             self._subset(self.train_idx),
             batch_size=self.batch_size,
-            shuffle=True,
+            sampler=EpochSampler(len(self.train_idx), self.seed),
             num_workers=self.num_workers,
             drop_last=True,
-            generator=torch.Generator().manual_seed(self.seed),
+            generator=own_generator(self.seed),
         )
 
     def val_dataloader(self) -> DataLoader:
         return DataLoader(
-            self._subset(self.val_idx), batch_size=256, shuffle=False, num_workers=self.num_workers
+            self._subset(self.val_idx),
+            batch_size=256,
+            shuffle=False,
+            num_workers=self.num_workers,
+            generator=own_generator(self.seed),
         )

@@ -6,14 +6,16 @@ int32 (N,). Policy files add `commands` float32 (N, 4) (the expert's label, head
 `executed` float32 (N, 4) (what was flown, perturbation included), `state` float32 (N, 12)
 and `step` int32 (N,). The labelled held-out sets on noisy tracks (`heldout_name`) are
 policy-kind files. Attributes: schema_version, kind, seed, config (YAML), config_hash,
-image_size.
+image_size, content_hash (computed while writing). Every chunk carries a Fletcher-32 checksum,
+so a damaged chunk fails to read instead of returning wrong values.
 """
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import os
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -22,7 +24,8 @@ import numpy as np
 
 from pipeline.errors import StageInputError
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2  # 2: stored content hash, Fletcher-32 chunk checksums
+RECOLLECT = "collect it again (make collect ... ARGS=force=true)"
 IMAGE_CHUNK = 1  # one image per chunk: cheap shuffled reads
 COMPRESSION = "gzip"
 COMPRESSION_LEVEL = 1
@@ -74,6 +77,7 @@ class DatasetWriter:
         self.tmp_path = self.path.with_name(self.path.name + ".tmp")
         self.attrs = dict(attrs)
         self.count = 0
+        self.hashers = {name: hashlib.sha256() for name in COLUMNS[kind]}
 
     def __enter__(self) -> DatasetWriter:
         self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -90,6 +94,7 @@ class DatasetWriter:
                 compression=COMPRESSION,
                 compression_opts=COMPRESSION_LEVEL,
                 shuffle=name != "images",
+                fletcher32=True,
             )
         self.file.attrs.update(
             {"schema_version": SCHEMA_VERSION, "kind": self.kind, "image_size": self.image_size}
@@ -107,11 +112,15 @@ class DatasetWriter:
         (n,) = sizes
         for name, values in batch.items():
             column = self.file[name]
+            values = np.ascontiguousarray(values, dtype=column.dtype)
             column.resize(self.count + n, axis=0)
             column[self.count :] = values
+            self.hashers[name].update(values.tobytes())
         self.count += n
 
     def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            self.file.attrs["content_hash"] = _combine(self.hashers)
         self.file.close()
         if exc_type is None:
             os.replace(self.tmp_path, self.path)
@@ -119,15 +128,36 @@ class DatasetWriter:
             self.tmp_path.unlink(missing_ok=True)
 
 
-def open_dataset(path: Path | str, kind: str | None = None, image_size=None) -> h5py.File:
-    """Open a dataset read-only after checking it is one of ours, of the expected kind."""
+def _combine(hashers: Mapping[str, Any]) -> str:
+    """The content hash: SHA-256 over each column's name and SHA-256, in schema order."""
+    digest = hashlib.sha256()
+    for name, hasher in hashers.items():
+        digest.update(name.encode())
+        digest.update(hasher.digest())
+    return digest.hexdigest()
+
+
+@contextlib.contextmanager
+def open_dataset(path: Path | str, kind: str | None = None, image_size=None) -> Iterator[h5py.File]:
+    """A dataset opened read-only after checking it is one of ours, of the expected kind, with
+    columns of equal length; a chunk that fails to read inside the block is a DatasetError."""
     path = Path(path)
+    file = _open_checked(path, kind, image_size)
+    try:
+        yield file
+    except OSError as error:  # HDF5 reports a failed checksum or inflate as OSError
+        raise DatasetError(f"{path} is damaged ({error}); {RECOLLECT}") from None
+    finally:
+        file.close()
+
+
+def _open_checked(path: Path, kind: str | None, image_size) -> h5py.File:
     if not path.exists():
         raise DatasetError(f"no dataset at {path}")
     try:
         file = h5py.File(path, "r")
     except OSError as error:
-        raise DatasetError(f"{path} is not an HDF5 file ({error})") from None
+        raise DatasetError(f"{path} is not a readable HDF5 file ({error}); {RECOLLECT}") from None
     try:
         attrs = file.attrs
         if "schema_version" not in attrs or "kind" not in attrs:
@@ -136,7 +166,7 @@ def open_dataset(path: Path | str, kind: str | None = None, image_size=None) -> 
         if version != SCHEMA_VERSION:
             raise DatasetError(
                 f"{path} has schema version {version}, this code reads version {SCHEMA_VERSION}; "
-                "collect it again (make collect ... ARGS=force=true)"
+                + RECOLLECT
             )
         if found_kind not in COLUMNS:
             raise DatasetError(f"{path} has unknown kind {found_kind!r}")
@@ -145,6 +175,13 @@ def open_dataset(path: Path | str, kind: str | None = None, image_size=None) -> 
         missing = set(COLUMNS[found_kind]) - set(file.keys())
         if missing:
             raise DatasetError(f"{path} lacks columns {sorted(missing)}")
+        lengths = {name: len(file[name]) for name in COLUMNS[found_kind]}
+        if len(set(lengths.values())) != 1:
+            raise DatasetError(
+                f"{path} is damaged: its columns differ in length {lengths}; {RECOLLECT}"
+            )
+        if "content_hash" not in attrs:
+            raise DatasetError(f"{path} has no stored content hash; {RECOLLECT}")
         stored_size = tuple(int(v) for v in attrs["image_size"])
         if image_size is not None and stored_size != tuple(image_size):
             raise DatasetError(
@@ -173,21 +210,36 @@ def require_dataset(
     if not path.exists():
         target = "dagger" if name == "dagger" else "collect"  # the stage that writes the file
         raise StageInputError(f"no {kind} dataset at {path}; run `make {target} SCALE={scale}`")
-    open_dataset(path, kind, image_size).close()
+    with open_dataset(path, kind, image_size):
+        pass
     return path
 
 
 def content_hash(path: Path | str) -> str:
-    """SHA-256 of every column's values, in schema order: equal data gives equal hashes."""
-    digest = hashlib.sha256()
+    """The hash stored when the file was written: equal data gives equal hashes."""
     with open_dataset(path) as file:
+        return str(file.attrs["content_hash"])
+
+
+def verify(path: Path | str) -> str:
+    """Read every chunk and recompute the content hash; the hash, or a DatasetError that says
+    what is damaged. A full read: `make collect` runs it before reusing a file."""
+    with open_dataset(path) as file:
+        hashers = {}
         for name in COLUMNS[str(file.attrs["kind"])]:
-            column = file[name]
-            digest.update(name.encode())
-            step = 4096
+            column, hasher = file[name], hashlib.sha256()
+            step = 4096 if name != "images" else 256
             for start in range(0, len(column), step):
-                digest.update(np.ascontiguousarray(column[start : start + step]).tobytes())
-    return digest.hexdigest()
+                hasher.update(np.ascontiguousarray(column[start : start + step]).tobytes())
+            hashers[name] = hasher
+        stored = str(file.attrs["content_hash"])
+    found = _combine(hashers)
+    if found != stored:
+        raise DatasetError(
+            f"{path} is damaged: its content hash is {found[:12]}, {stored[:12]} when written; "
+            f"{RECOLLECT}"
+        )
+    return found
 
 
 def combined_hash(hashes: list[str]) -> str:

@@ -1,0 +1,271 @@
+"""Fault injection: each stage stopped by SIGTERM or SIGKILL at seeded points, then run again.
+
+After every stop: a SIGTERM exits 128 + 15 and leaves its run KILLED; a SIGKILL's run is marked
+KILLED by the rerun; no `.tmp` file stays; the rerun finishes with the outputs of an
+uninterrupted run (dataset content hashes, training metrics, flights). Real stages at smoke
+scale, each stopped in a subprocess; `pytest -m faults` runs only these.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import mlflow
+import numpy as np
+import pytest
+from mlflow.tracking import MlflowClient
+
+from pipeline import collect, train_ensemble, train_vae
+from pipeline import eval as evaluate
+from pipeline.config import PROJECT_ROOT
+from pipeline.data.schema import verify
+from pipeline.seeding import derive_seed
+from tests.conftest import tracking_uri
+
+pytestmark = pytest.mark.faults
+
+POINTS = 5  # stop points per stage
+SIGNALS = (signal.SIGTERM, signal.SIGKILL)
+SMALL_COLLECT = [
+    "collect.perception.images=60",
+    "collect.policy.images=60",
+    "collect.heldout.images=30",
+]
+VAE = ["vae.epochs=3"]
+EVAL = ["eval.models=[BC,BCE-UI5]", "eval.levels=[[0,0],[1,2]]", "eval.workers=2"]
+TALLY: dict[str, dict[str, int]] = {}
+
+
+@pytest.fixture(scope="module", autouse=True)
+def report_tally():
+    """After the module: what it did per stage (stops tried, landed, recovered, equal outputs)."""
+    yield
+    out = PROJECT_ROOT / "reports" / "faults.json"
+    out.parent.mkdir(exist_ok=True)
+    out.write_text(json.dumps(TALLY, indent=2))
+    for stage, counts in TALLY.items():
+        print(f"faults {stage}: {counts}")
+
+
+def schedule(stage: str, span_s: float) -> list[tuple[signal.Signals, float]]:
+    """POINTS (signal, delay after the run opens) pairs, drawn from a seed named by the stage."""
+    rng = np.random.default_rng(derive_seed(2026, stage))
+    return [
+        (SIGNALS[i % 2] if i < 2 else SIGNALS[int(rng.integers(2))], float(rng.uniform(0, span_s)))
+        for i in range(POINTS)
+    ]
+
+
+def store(folder: Path, copy_of: str | None = None) -> str:
+    """A sqlite MLflow store in `folder`: empty, or a copy of another store's database."""
+    (folder / "mlruns").mkdir(parents=True)
+    db = folder / "mlruns" / "mlflow.db"
+    if copy_of is not None:
+        shutil.copy(copy_of[len("sqlite:///") :], db)
+    return f"sqlite:///{db}"
+
+
+def runs(uri: str, stage: str) -> list:
+    client = MlflowClient(uri)
+    experiment = client.get_experiment_by_name("drone-racing")
+    if experiment is None:
+        return []
+    return client.search_runs(
+        [experiment.experiment_id],
+        f"tags.stage = '{stage}'",
+        order_by=["attributes.start_time DESC"],
+    )
+
+
+def stop_at(stage: str, overrides: list[str], uri: str, signum, delay: float, log: Path):
+    """Start `python -m pipeline.<stage>`, send `signum` `delay` s after its run opens.
+
+    Returns (run id or None, exit status, whether the signal landed before the stage ended)."""
+    env = {**os.environ, "MLFLOW_TRACKING_URI": uri}
+    module = {"train-vae": "train_vae", "train-ensemble": "train_ensemble"}.get(stage, stage)
+    with open(log, "w") as out:
+        proc = subprocess.Popen(
+            [sys.executable, "-m", f"pipeline.{module}", *overrides],
+            cwd=PROJECT_ROOT,
+            env=env,
+            stdout=out,
+            stderr=subprocess.STDOUT,
+        )
+        deadline = time.monotonic() + 120
+        run_id = None
+        while run_id is None and proc.poll() is None and time.monotonic() < deadline:
+            open_runs = [r for r in runs(uri, stage) if r.info.status == "RUNNING"]
+            run_id = open_runs[0].info.run_id if open_runs else None
+            time.sleep(0.1)
+        time.sleep(delay)
+        landed = proc.poll() is None
+        if landed:
+            proc.send_signal(signum)
+        status = proc.wait(timeout=120)
+    return run_id, status, landed
+
+
+def check_stopped(stage: str, uri: str, run_id, status: int, signum, landed: bool, log: Path):
+    tally = TALLY.setdefault(stage, {"stops": 0, "landed": 0, "recovered": 0, "equal": 0})
+    tally["stops"] += 1
+    if not landed:
+        return
+    tally["landed"] += 1
+    text = log.read_text()
+    if signum == signal.SIGTERM:
+        assert status == 128 + signal.SIGTERM, text[-2000:]
+        assert "stopped by SIGTERM" in text and "Traceback" not in text, text[-2000:]
+        if run_id is not None:
+            assert MlflowClient(uri).get_run(run_id).info.status == "KILLED"
+    else:
+        assert status == -signal.SIGKILL
+
+
+def check_recovered(stage: str, uri: str, run_id, folder: Path, equal: bool) -> None:
+    """After the rerun: the stopped run is not RUNNING, no .tmp stays, outputs equal."""
+    if run_id is not None:
+        assert MlflowClient(uri).get_run(run_id).info.status in ("KILLED", "FINISHED")
+    assert not [p for p in folder.rglob("*.tmp")], list(folder.rglob("*.tmp"))
+    assert not [r for r in runs(uri, stage) if r.info.status == "RUNNING"]
+    TALLY[stage]["recovered"] += 1
+    assert equal
+    TALLY[stage]["equal"] += 1
+
+
+def finished(uri: str, stage: str):
+    done = [r for r in runs(uri, stage) if r.info.status == "FINISHED"]
+    assert done, f"no finished {stage} run"
+    return done
+
+
+def metrics_of(run) -> dict[str, float]:
+    return {k: v for k, v in run.data.metrics.items() if "val" in k and "seconds" not in k}
+
+
+def same_metrics(a: dict[str, float], b: dict[str, float]) -> bool:
+    return a.keys() == b.keys() and all(np.isclose(a[k], b[k], rtol=1e-3, atol=1e-5) for k in a)
+
+
+@pytest.fixture(scope="module")
+def reference_collect(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("collect-reference")
+    uri = store(folder)
+    start = time.perf_counter()
+    with tracking_uri(uri):
+        paths = collect.main(["scale=smoke", f"paths.datasets={folder / 'data'}", *SMALL_COLLECT])
+    return {name: verify(path) for name, path in paths.items()}, time.perf_counter() - start
+
+
+@pytest.mark.parametrize("point", range(POINTS))
+def test_collect_stopped_and_rerun(point, reference_collect, tmp_path):
+    hashes, seconds = reference_collect
+    signum, delay = schedule("collect", seconds)[point]
+    uri, data = store(tmp_path), tmp_path / "data"
+    overrides = ["scale=smoke", f"paths.datasets={data}", "collect.workers=2", *SMALL_COLLECT]
+    run_id, status, landed = stop_at("collect", overrides, uri, signum, delay, tmp_path / "log")
+    check_stopped("collect", uri, run_id, status, signum, landed, tmp_path / "log")
+    with tracking_uri(uri):
+        paths = collect.main(overrides)
+    rerun = {name: verify(path) for name, path in paths.items()}
+    check_recovered("collect", uri, run_id, tmp_path, rerun == hashes)
+
+
+@pytest.fixture(scope="module")
+def reference_vae(smoke_data, tmp_path_factory):
+    uri = store(tmp_path_factory.mktemp("vae-reference"))
+    start = time.perf_counter()
+    with tracking_uri(uri):
+        run_id = train_vae.main([*smoke_data["overrides"], *VAE])
+    seconds = time.perf_counter() - start
+    return metrics_of(MlflowClient(uri).get_run(run_id)), seconds
+
+
+@pytest.mark.parametrize("point", range(POINTS))
+def test_train_vae_stopped_and_resumed(point, smoke_data, reference_vae, tmp_path):
+    reference, seconds = reference_vae
+    signum, delay = schedule("train-vae", seconds)[point]
+    uri, overrides = store(tmp_path), [*smoke_data["overrides"], *VAE]
+    run_id, status, landed = stop_at("train-vae", overrides, uri, signum, delay, tmp_path / "log")
+    check_stopped("train-vae", uri, run_id, status, signum, landed, tmp_path / "log")
+    with tracking_uri(uri):
+        train_vae.main(overrides)
+    done = finished(uri, "train-vae")[0]
+    check_recovered("train-vae", uri, run_id, tmp_path, same_metrics(metrics_of(done), reference))
+
+
+def policy_store(smoke_models, folder: Path) -> str:
+    """The smoke store (its CM-VAE) without its policy runs, so training starts again."""
+    uri = store(folder, copy_of=smoke_models["uri"])
+    client = MlflowClient(uri)
+    for run in runs(uri, "train-ensemble"):
+        client.delete_run(run.info.run_id)
+    return uri
+
+
+@pytest.fixture(scope="module")
+def reference_policies(smoke_models):
+    client = MlflowClient(smoke_models["uri"])
+    metrics = {k: metrics_of(client.get_run(i)) for k, i in smoke_models["policy_runs"].items()}
+    seconds = sum(
+        (client.get_run(i).info.end_time - client.get_run(i).info.start_time) / 1000
+        for i in smoke_models["policy_runs"].values()
+    )
+    return metrics, seconds
+
+
+@pytest.mark.parametrize("point", range(POINTS))
+def test_train_ensemble_stopped_and_resumed(point, smoke_models, reference_policies, tmp_path):
+    reference, seconds = reference_policies
+    signum, delay = schedule("train-ensemble", seconds)[point]
+    uri, overrides = policy_store(smoke_models, tmp_path), smoke_models["overrides"]
+    log = tmp_path / "log"
+    run_id, status, landed = stop_at("train-ensemble", overrides, uri, signum, delay, log)
+    check_stopped("train-ensemble", uri, run_id, status, signum, landed, log)
+    with tracking_uri(uri):
+        ids = train_ensemble.main(overrides)
+    client = MlflowClient(uri)
+    equal = all(same_metrics(metrics_of(client.get_run(ids[k])), reference[k]) for k in reference)
+    check_recovered("train-ensemble", uri, run_id, tmp_path, equal)
+
+
+def flights(uri: str, run_id: str) -> list[tuple]:
+    with tracking_uri(uri):
+        mlflow.set_tracking_uri(uri)
+        text = mlflow.artifacts.load_text(f"runs:/{run_id}/flights.csv")
+    rows = csv.DictReader(io.StringIO(text))
+    return sorted(
+        (r["model"], r["level"], r["track"], r["gates_passed"], r["ending"]) for r in rows
+    )
+
+
+@pytest.fixture(scope="module")
+def reference_eval(smoke_models, tmp_path_factory):
+    uri = store(tmp_path_factory.mktemp("eval-reference"), copy_of=smoke_models["uri"])
+    start = time.perf_counter()
+    with tracking_uri(uri):
+        result = evaluate.main([*smoke_models["overrides"], *EVAL])
+    return flights(uri, result.run_id), time.perf_counter() - start
+
+
+@pytest.mark.parametrize("point", range(POINTS))
+def test_eval_stopped_and_rerun(point, smoke_models, reference_eval, tmp_path):
+    reference, seconds = reference_eval
+    signum, delay = schedule("eval", seconds)[point]
+    uri, overrides = (
+        store(tmp_path, copy_of=smoke_models["uri"]),
+        [*smoke_models["overrides"], *EVAL],
+    )
+    run_id, status, landed = stop_at("eval", overrides, uri, signum, delay, tmp_path / "log")
+    check_stopped("eval", uri, run_id, status, signum, landed, tmp_path / "log")
+    with tracking_uri(uri):
+        result = evaluate.main(overrides)
+    check_recovered("eval", uri, run_id, tmp_path, flights(uri, result.run_id) == reference)
