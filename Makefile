@@ -56,8 +56,9 @@ report: setup ## one self-contained HTML page from MLflow -> reports/$(SCALE)/re
 sweep: setup ## e.g. make sweep SWEEP="--param samples=1,3,5"
 	$(PY) -m pipeline.sweep $(SWEEP) scale=$(SCALE) $(ARGS)
 
-ui: setup ## MLflow UI of the project's store on http://127.0.0.1:$(UI_PORT)
-	$(VENV)/bin/mlflow server --backend-store-uri sqlite:///$(CURDIR)/mlruns/mlflow.db \
+ui: setup ## MLflow UI of the project's store (MLFLOW_TRACKING_URI if set) on http://127.0.0.1:$(UI_PORT)
+	"$(VENV)/bin/mlflow" server \
+		--backend-store-uri "$${MLFLOW_TRACKING_URI:-sqlite:///$(CURDIR)/mlruns/mlflow.db}" \
 		--host 127.0.0.1 --port $(UI_PORT)
 
 fly: setup ## fly the expert on seeded tracks (ARGS="track.radius_noise=1.5 track.height_noise=2.5")

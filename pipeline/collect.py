@@ -35,8 +35,7 @@ from pipeline.data.schema import (
     open_dataset,
     verify,
 )
-from pipeline.sim.factory import build_expert, build_track
-from pipeline.sim.world import SimConfig
+from pipeline.sim.factory import check_world
 
 KINDS = ("perception", "policy")
 
@@ -61,17 +60,14 @@ def validate(cfg: DictConfig) -> None:
     plain = as_dict(cfg)
     spec = plain["collect"]
     try:
-        SimConfig.from_cfg(plain["sim"])
-        build_expert(plain)
-        for kind in KINDS:
-            build_track(plain, spec[kind]["radius_noise"], spec[kind]["height_noise"], seed=0)
         for level in spec["heldout"]["levels"]:
             if not (isinstance(level, list) and len(level) == 2):
                 raise ValueError(
                     "collect.heldout.levels holds [radius_noise, height_noise] pairs, "
                     f"got {level!r}"
                 )
-            build_track(plain, *level, seed=0)
+        levels = [(spec[k]["radius_noise"], spec[k]["height_noise"]) for k in KINDS]
+        check_world(plain, levels + [tuple(level) for level in spec["heldout"]["levels"]])
     except (ValueError, TypeError) as error:
         raise ConfigError(str(error)) from None
     if spec["heldout"]["images"] < 1:

@@ -19,7 +19,23 @@ PROJECT_ROOT = Path(__file__).resolve().parent.parent
 CONF_DIR = PROJECT_ROOT / "conf"
 
 
+def _check_group_choices(overrides: list[str]) -> None:
+    """`scale=smoke` names a file of conf/scale/; anything else is a one-line error (Hydra
+    itself raises a TypeError for `track=[1,2]`)."""
+    for override in overrides:
+        key, _, value = override.partition("=")
+        group = CONF_DIR / key.lstrip("+~")
+        if group.is_dir():
+            options = sorted(p.stem for p in group.glob("*.yaml"))
+            if value not in options:
+                raise ConfigError(
+                    f"bad config override {override!r}: {key} is a config group, one of "
+                    f"{', '.join(options)} (conf/{key}/)"
+                )
+
+
 def _compose(overrides: list[str]) -> DictConfig:
+    _check_group_choices(overrides)
     try:
         with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
             cfg = compose(config_name="config", overrides=overrides)
@@ -27,32 +43,70 @@ def _compose(overrides: list[str]) -> DictConfig:
     except (HydraException, OmegaConfBaseException) as error:
         first = str(error).strip().splitlines()[0]
         hint = " (no such key)" if first.startswith("Could not override") else ""
+        if first.startswith("Ambiguous value"):
+            hint = " (a comma list is a sweep: python -m pipeline.sweep --param key=v1,v2)"
         raise ConfigError(f"bad config override: {first}{hint}; keys and defaults: conf/") from None
     return cfg
 
 
-def _check_types(cfg: DictConfig, overrides: list[str]) -> None:
-    """An override must keep the type of the value it replaces (ints may stand for floats)."""
+# Tables whose keys are the user's (PyFlyt gain overrides by loop and term; null = stock): the
+# code that reads them checks them.
+OPEN_SECTIONS = ("sim.controller",)
+
+
+def _leaves(node, prefix: str = "") -> dict[str, object]:
+    """Every value of a config by dotted key; lists are values, mappings are walked."""
+    out: dict[str, object] = {}
+    if OmegaConf.is_dict(node) and not any(prefix == f"{s}." for s in OPEN_SECTIONS):
+        for key in node:
+            out.update(_leaves(node[key], f"{prefix}{key}."))
+    else:
+        out[prefix[:-1]] = node
+    return out
+
+
+def _check_against_defaults(cfg: DictConfig, overrides: list[str]) -> None:
+    """The composed defaults are the schema: every key stays, no key is added, no value
+    becomes null unless its default is, and each value keeps its default's type (lists element
+    by element; ints may stand for floats). One `ConfigError` naming the key otherwise."""
     groups = {p.name for p in CONF_DIR.iterdir() if p.is_dir()}
-    base = None
-    for override in overrides:
-        key = override.split("=", 1)[0].lstrip("+~")
-        if key in groups or "=" not in override:
-            continue
-        if base is None:
-            group_choices = [o for o in overrides if o.split("=", 1)[0] in groups]
-            base = _compose(group_choices)
-        old, new = OmegaConf.select(base, key), OmegaConf.select(cfg, key)
-        if old is not None and new is not None and not _same_kind(old, new):
+    choices = [o for o in overrides if o.split("=", 1)[0] in groups]
+    if len(choices) == len(overrides):
+        return  # only group choices: the defaults themselves
+    base, found = _leaves(_compose(choices)), _leaves(cfg)
+    for key in sorted(found.keys() - base.keys()):
+        if any(b.startswith(key + ".") for b in base):
+            raise ConfigError(f"{key} is a section of settings, not a value; see conf/")
+        raise ConfigError(f"unknown config key {key}; keys and defaults: conf/")
+    for key, old in base.items():
+        if key not in found:
+            raise ConfigError(f"config key {key} was removed; every key is required (conf/)")
+        new = found[key]
+        if old is None:
+            if new is not None and not isinstance(new, str) and key not in OPEN_SECTIONS:
+                raise ConfigError(
+                    f"{key} takes a run id or path (a string) or null, got {new!r}; "
+                    f"quote a value that looks like a number: {key}=\"'...'\""
+                )
+        elif new is None and key not in OPEN_SECTIONS:
+            raise ConfigError(f"{key} must not be null; it takes {article(type_name(old))} (conf/)")
+        elif new is not None and not _same_shape(old, new):
+            shown = OmegaConf.to_container(new) if OmegaConf.is_list(new) else new
             raise ConfigError(
-                f"bad config override {override!r}: {key} takes a {type_name(old)}, "
-                f"got {new!r}; keys and defaults: conf/"
+                f"{key} takes {article(describe_shape(old))}, got {shown!r} (see conf/)"
             )
 
 
-def _same_kind(old, new) -> bool:
+def _same_shape(old, new) -> bool:
+    """`new` has the type of `old`; lists element by element, against old's first element."""
     if OmegaConf.is_list(old) or OmegaConf.is_list(new):
-        return OmegaConf.is_list(old) and OmegaConf.is_list(new)
+        if not (OmegaConf.is_list(old) and OmegaConf.is_list(new)):
+            return False
+        return len(old) == 0 or all(_same_shape(old[0], item) for item in new)
+    if OmegaConf.is_dict(old) or OmegaConf.is_dict(new):
+        return OmegaConf.is_dict(old) and OmegaConf.is_dict(new)
+    if old is None or new is None:
+        return old is None and new is None
     if isinstance(old, bool) or isinstance(new, bool):
         return isinstance(old, bool) and isinstance(new, bool)
     if isinstance(old, float):
@@ -66,10 +120,21 @@ def type_name(value) -> str:
     return type(value).__name__
 
 
+def article(noun: str) -> str:
+    return ("an " if noun[0] in "aeiou" else "a ") + noun
+
+
+def describe_shape(value) -> str:
+    """'float', 'list of float', 'list of list of float' ..."""
+    if OmegaConf.is_list(value):
+        return "list" + (f" of {describe_shape(value[0])}" if len(value) else "")
+    return type_name(value)
+
+
 def load_config(overrides: list[str] | tuple[str, ...] = ()) -> DictConfig:
     overrides = list(overrides)
     cfg = _compose(overrides)
-    _check_types(cfg, overrides)
+    _check_against_defaults(cfg, overrides)
     OmegaConf.set_struct(cfg, True)
     return cfg
 

@@ -48,10 +48,9 @@ from pipeline.models.store import find_run, load_weights
 from pipeline.plotting import plt, save
 from pipeline.seeding import derive_seed
 from pipeline.sim.env import DroneRacingEnv, expert_policy
-from pipeline.sim.factory import build_track
+from pipeline.sim.factory import build_track, check_world
 from pipeline.sim.plots import plot_flights
 from pipeline.sim.rollout import fly
-from pipeline.sim.track import validate_noise
 from pipeline.sim.world import Ending
 from pipeline.train_ensemble import build_head, load_policy_payload
 from pipeline.train_vae import WEIGHTS_NAME, cmvae_from_payload
@@ -585,10 +584,10 @@ def validate(cfg: DictConfig) -> None:
             and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in level)
         ):
             raise ConfigError(f"a noise level must be two non-negative numbers, got {level!r}")
-        try:
-            validate_noise(*level)
-        except ValueError as error:
-            raise ConfigError(str(error)) from None
+    try:
+        check_world(as_dict(cfg), [tuple(level) for level in levels])
+    except (ValueError, TypeError) as error:
+        raise ConfigError(str(error)) from None
 
 
 @dataclass(frozen=True)

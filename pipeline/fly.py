@@ -1,6 +1,6 @@
 """Fly a pilot on seeded tracks; one JSON line per track, then a summary line.
 
-Usage: python -m pipeline.fly pilot=expert track.radius_noise=1.5 track.height_noise=2.5 \
+Usage: python -m pipeline.fly fly.pilot=expert track.radius_noise=1.5 track.height_noise=2.5 \
            fly.tracks=10 [fly.plot=flights.png]
 Track k uses seed fly.seed + k, so every pilot sees the same tracks.
 """
@@ -17,6 +17,7 @@ from pipeline import cli
 from pipeline.config import ConfigError, as_dict, load_config
 from pipeline.seeding import derive_seed
 from pipeline.sim.env import DroneRacingEnv, expert_policy
+from pipeline.sim.factory import check_world
 from pipeline.sim.plots import plot_flights
 from pipeline.sim.rollout import Flight, fly
 
@@ -31,9 +32,10 @@ def main(overrides: list[str]) -> list[Flight]:
     if cfg.fly.tracks < 1:
         raise ConfigError(f"fly.tracks must be at least 1, got {cfg.fly.tracks}")
     try:
-        env = DroneRacingEnv(as_dict(cfg))
-    except ValueError as error:
+        check_world(as_dict(cfg), [(cfg.track.radius_noise, cfg.track.height_noise)])
+    except (ValueError, TypeError) as error:
         raise ConfigError(str(error)) from None
+    env = DroneRacingEnv(as_dict(cfg))
     policy = PILOTS[cfg.fly.pilot](cfg)
     flights, tracks = [], []
     try:

@@ -17,16 +17,34 @@ def test_scales_compose():
 @pytest.mark.parametrize(
     "override,match",
     [
-        ("collect.workers=two", "takes a int"),
+        ("collect.workers=two", "takes an int"),
         ("force=maybe", "takes a bool"),
         ("sim.command.low=3", "takes a list"),
+        ("sim.command.low=[a,b,c,d]", "takes a list of float"),
+        ("eval.levels=[[a,2]]", "list of list of float"),
         ("track.nope=1", "no such key"),
-        ("scale=huge", "Could not find 'scale/huge'"),
+        ("+foo=1", "unknown config key foo"),
+        ("~collect.seed", "collect.seed was removed"),
+        ("collect.seed=null", "collect.seed must not be null"),
+        ("eval.samples=null", "eval.samples must not be null"),
+        ("track.radius_noise=null", "must not be null"),
+        ("vae_run_id=123", "run id or path"),
+        ("scale=huge", "scale is a config group, one of default, paper, smoke"),
+        ("track=[1,2]", "track is a config group"),
     ],
 )
 def test_bad_overrides(override, match):
-    with pytest.raises(ConfigError, match=match):
-        load_config([override])
+    with pytest.raises(ConfigError, match=match) as caught:
+        load_config(["scale=smoke", override])
+    assert "\n" not in str(caught.value)
+
+
+@pytest.mark.parametrize(
+    "override",
+    ["sim.controller=null", "vae_run_id=abc123", "fly.plot=out.png", "eval.levels=[[1,2]]"],
+)
+def test_nullable_and_list_values_accepted(override):
+    load_config(["scale=smoke", override])
 
 
 def test_int_may_stand_for_float():

@@ -122,6 +122,9 @@ def test_expert_flies_every_level(smoke_eval):
         ("eval.levels=[[1.0,-2.0]]", "non-negative"),
         ("eval.members=9", "eval.members must be in 1..5"),
         ("eval.failure_window_s=0", "must be positive"),
+        ("track.laps=0", "track.laps must be at least 1"),
+        ("track.num_gates=1", "at least 2 gates"),
+        ("track.gate.opening=0", "must be positive"),
     ],
 )
 def test_bad_input_before_any_flight(override, match, mlflow_store):

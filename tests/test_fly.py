@@ -2,6 +2,8 @@ import json
 import subprocess
 import sys
 
+import pytest
+
 
 def test_fly_prints_json_lines_and_a_summary(tmp_path):
     plot = tmp_path / "flights.png"
@@ -36,3 +38,16 @@ def test_unknown_pilot():
         text=True,
     )
     assert proc.returncode == 2 and "accepted: ['expert']" in proc.stderr
+
+
+@pytest.mark.parametrize(
+    "override,match",
+    [("track.num_gates=0", "at least 2 gates"), ("track.laps=0", "track.laps must be at least 1")],
+)
+def test_bad_track_is_one_line(override, match):
+    proc = subprocess.run(
+        [sys.executable, "-m", "pipeline.fly", "scale=smoke", override],
+        capture_output=True,
+        text=True,
+    )
+    assert proc.returncode == 2 and match in proc.stderr and proc.stderr.count("\n") == 1

@@ -1,14 +1,20 @@
 """The MLflow UI server on a free loopback port, read back over its REST API."""
 
 import json
+import os
+import shutil
+import signal
 import socket
 import subprocess
 import sys
 import time
 import urllib.parse
 import urllib.request
+from pathlib import Path
 
 import pytest
+
+from pipeline.config import PROJECT_ROOT
 
 
 def free_port() -> int:
@@ -17,26 +23,34 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-@pytest.fixture
-def server(smoke_data):
+def server_command(kind: str, port: int, uri: str, tmp_path: Path) -> tuple[list[str], Path]:
+    """`mlflow server` itself, or `make ui` run from a copy of the Makefile in a folder whose
+    path has a space, reading the store from MLFLOW_TRACKING_URI."""
+    if kind == "mlflow":
+        command = [sys.executable, "-m", "mlflow", "server", "--backend-store-uri", uri]
+        return [*command, "--host", "127.0.0.1", "--port", str(port), "--workers", "1"], tmp_path
+    venv = PROJECT_ROOT / ".venv"
+    if not (venv / "bin" / "mlflow").exists():
+        pytest.skip("make ui needs the project's .venv (make setup)")
+    folder = tmp_path / "a folder with spaces"
+    folder.mkdir()
+    for name in ("Makefile", "pyproject.toml"):
+        shutil.copy(PROJECT_ROOT / name, folder / name)
+    (folder / ".venv").symlink_to(venv)
+    return ["make", "-o", "setup", "-o", ".venv/.installed-stamp", "ui", f"UI_PORT={port}"], folder
+
+
+@pytest.fixture(params=["mlflow", "make ui"])
+def server(request, smoke_data, tmp_path):
     port = free_port()
+    command, cwd = server_command(request.param, port, smoke_data["uri"], tmp_path)
     proc = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "mlflow",
-            "server",
-            "--backend-store-uri",
-            smoke_data["uri"],
-            "--host",
-            "127.0.0.1",
-            "--port",
-            str(port),
-            "--workers",
-            "1",
-        ],
+        command,
+        cwd=cwd,
+        env={**os.environ, "MLFLOW_TRACKING_URI": smoke_data["uri"]},
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
+        start_new_session=True,  # make's children go with it
     )
     base = f"http://127.0.0.1:{port}"
     deadline = time.time() + 90
@@ -48,10 +62,10 @@ def server(smoke_data):
         except OSError:
             time.sleep(0.5)
     else:
-        proc.kill()
-        pytest.fail("mlflow server did not come up within 90 s")
+        os.killpg(proc.pid, signal.SIGKILL)
+        pytest.fail(f"{request.param} did not come up within 90 s")
     yield base
-    proc.terminate()
+    os.killpg(proc.pid, signal.SIGTERM)
     proc.wait(timeout=20)
 
 

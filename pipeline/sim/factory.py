@@ -39,3 +39,17 @@ def build_track(
         height_noise=float(height_noise),
         seed=seed,
     )
+
+
+def check_world(cfg: Mapping[str, Any], levels: list[tuple[float, float]]) -> None:
+    """Every world setting a flight needs, checked without building the world: ValueError
+    naming the setting (stages turn it into a one-line ConfigError before any work)."""
+    SimConfig.from_cfg(cfg["sim"])
+    build_expert(cfg)
+    gate = cfg["track"]["gate"]
+    if gate["opening"] <= 0 or gate["bar"] <= 0:
+        raise ValueError(f"track.gate.opening and .bar must be positive, got {dict(gate)}")
+    if int(cfg["track"]["laps"]) < 1:
+        raise ValueError(f"track.laps must be at least 1, got {cfg['track']['laps']}")
+    for radius_noise, height_noise in levels:
+        build_track(cfg, radius_noise, height_noise, seed=0)
