@@ -25,6 +25,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from pipeline import interrupts
 from pipeline.config import PROJECT_ROOT
+from pipeline.errors import StageInputError
 
 MAX_PARAMS_PER_BATCH = 100
 
@@ -75,9 +76,23 @@ def resume_point(ckpt_dir: Path, force: bool) -> str | None:
     return str(last)
 
 
+def require_writable(uri: str) -> None:
+    """Every stage writes runs: a read-only sqlite store is a one-line error up front."""
+    if not uri.startswith("sqlite:///"):
+        return
+    db = Path(uri[len("sqlite:///") :])
+    for path in (db, db.parent):  # sqlite also writes its journal beside the database
+        if path.exists() and not os.access(path, os.W_OK):
+            raise StageInputError(
+                f"the MLflow store {db} is read-only ({path} is not writable); make it writable "
+                "or point MLFLOW_TRACKING_URI at another store"
+            )
+
+
 def setup(cfg: DictConfig) -> str:
     """Point MLflow at the project's store and make sure the experiment exists; returns its id."""
     uri = tracking_uri(cfg)
+    require_writable(uri)
     mlflow.set_tracking_uri(uri)
     name = cfg.tracking.experiment
     experiment = mlflow.get_experiment_by_name(name)

@@ -30,10 +30,25 @@ def save_weights(payload: dict[str, Any], name: str) -> None:
 
 
 def load_weights(run_id: str, name: str) -> dict[str, Any]:
-    local = mlflow.artifacts.download_artifacts(
-        run_id=run_id, artifact_path=f"{WEIGHTS_DIR}/{name}"
-    )
-    return torch.load(local, map_location="cpu", weights_only=True)
+    """The payload of run `run_id`; a missing or unreadable artifact is a one-line error."""
+    stage = mlflow.get_run(run_id).data.tags.get("stage", "the stage")
+    advice = f"retrain it (make {stage} ARGS=force=true) or restore the artifact store"
+    try:
+        local = mlflow.artifacts.download_artifacts(
+            run_id=run_id, artifact_path=f"{WEIGHTS_DIR}/{name}"
+        )
+    except (mlflow.exceptions.MlflowException, OSError):
+        raise StageInputError(
+            f"the weights {WEIGHTS_DIR}/{name} of run {run_id} are missing from the artifact "
+            f"store; {advice}"
+        ) from None
+    try:
+        return torch.load(local, map_location="cpu", weights_only=True)
+    except Exception as error:  # truncated or foreign file: any reason means unusable
+        raise StageInputError(
+            f"the weights {WEIGHTS_DIR}/{name} of run {run_id} do not load "
+            f"({type(error).__name__}); {advice}"
+        ) from None
 
 
 def find_run(
