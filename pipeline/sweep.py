@@ -2,9 +2,12 @@
 
 Usage: python -m pipeline.sweep --param samples=1,3,5 [--param members=1,5] [overrides ...]
        python -m pipeline.sweep --param track.radius_noise=0.5,1.0 scale=smoke
+       python -m pipeline.sweep --param "eval.levels=[[0,0]],[[1,2]]" --param "samples=range(1,4)"
+Values use Hydra's override grammar (`a,b,c`, `range(1,4)`, `choice(...)`, lists in brackets).
 `samples` and `members` are short for eval.samples and eval.members and fly the generic BCE
-model (N samples, the first M trained members: no retraining). Sweeping track.radius_noise or
-track.height_noise flies that one noise level. Several --param flags make a grid.
+model (N samples, the first M trained members: no retraining); eval.models, if you set it, must
+then include BCE. Sweeping track.radius_noise or track.height_noise flies that one noise level.
+Several --param flags make a grid.
 """
 
 from __future__ import annotations
@@ -18,7 +21,8 @@ from typing import Any
 
 import mlflow
 import numpy as np
-import yaml
+from hydra.core.override_parser.overrides_parser import OverridesParser
+from hydra.errors import HydraException
 from omegaconf import OmegaConf
 
 from pipeline import cli, evaluation, tracking
@@ -28,19 +32,22 @@ from pipeline.plotting import plt, save
 
 ALIASES = {"samples": "eval.samples", "members": "eval.members"}
 NOISE_KEYS = ("track.radius_noise", "track.height_noise")
+GENERIC_MODEL = "BCE"
 _MISSING = object()
 
 
-def parse_params(params: list[str], overrides: list[str]) -> dict[str, list[Any]]:
-    """{config key: values} from `key=v1,v2`; every error before any run is opened."""
+def parse_params(params: list[str], overrides: list[str]) -> dict[str, list[tuple[str, Any]]]:
+    """{config key: [(override text, value), ...]} from Hydra sweep syntax; every error before
+    any run is opened."""
     base = load_config(overrides)
-    swept: dict[str, list[Any]] = {}
+    parser = OverridesParser.create()
+    swept: dict[str, list[tuple[str, Any]]] = {}
     for param in params:
         key, sep, values = param.partition("=")
         key = ALIASES.get(key.strip(), key.strip())
-        if not sep or not key:
+        if not sep or not key or not values.strip():
             raise ConfigError(
-                f"--param {param!r}: expected key=v1,v2,...; accepted short keys: "
+                f"--param {param!r}: expected key=v1,v2,... (Hydra sweep syntax); short keys: "
                 f"{sorted(ALIASES)}, or any config key (see conf/)"
             )
         if OmegaConf.select(base, key, default=_MISSING) is _MISSING:
@@ -48,22 +55,40 @@ def parse_params(params: list[str], overrides: list[str]) -> dict[str, list[Any]
                 f"--param {param!r}: unknown key {key!r}; accepted: {sorted(ALIASES)} "
                 "or any config key (see conf/)"
             )
-        items = [v.strip() for v in values.split(",") if v.strip()]
-        if not items:
-            raise ConfigError(f"--param {param!r}: empty list of values")
-        swept[key] = [yaml.safe_load(v) for v in items]
+        if key in swept:
+            raise ConfigError(f"--param {param!r}: {key} is already swept; give it once")
+        try:
+            (override,) = parser.parse_overrides([f"{key}={values}"])
+            if override.is_sweep_override():
+                texts, typed = override.sweep_string_iterator(), override.sweep_iterator()
+                swept[key] = list(zip(texts, typed))
+            else:
+                swept[key] = [(override.get_value_element_as_str(), override.value())]
+        except HydraException as error:
+            first = str(error).strip().splitlines()[0]
+            raise ConfigError(f"--param {param!r}: {first}") from None
     if not swept:
         raise ConfigError("give at least one --param key=v1,v2 (e.g. --param samples=1,3,5)")
+    generic_keys = sorted(set(swept) & set(ALIASES.values()))
+    if generic_keys and sets_models(overrides) and GENERIC_MODEL not in base.eval.models:
+        raise ConfigError(
+            f"sweeping {generic_keys} changes only the {GENERIC_MODEL} model; "
+            f"add {GENERIC_MODEL} to eval.models"
+        )
     return swept
 
 
-def combination_overrides(
-    swept: dict[str, list[Any]], values: tuple, overrides: list[str]
-) -> list[str]:
+def sets_models(overrides: list[str]) -> bool:
+    """Whether the user chose eval.models (then a sweep keeps their choice)."""
+    return any(o.split("=", 1)[0] == "eval.models" for o in overrides)
+
+
+def combination_overrides(swept: dict[str, list], values: tuple, overrides: list[str]) -> list[str]:
+    """The stage overrides of one grid point: the user's, then each swept key's value."""
     chosen = dict(zip(swept, values))
-    extra = [f"{key}={value}" for key, value in chosen.items()]
-    if any(key in ALIASES.values() for key in chosen):
-        extra.append("eval.models=[BCE]")
+    extra = [f"{key}={text}" for key, (text, _) in chosen.items()]
+    if any(key in ALIASES.values() for key in chosen) and not sets_models(overrides):
+        extra.append(f"eval.models=[{GENERIC_MODEL}]")
     if any(key in NOISE_KEYS for key in chosen):
         cfg = load_config([*overrides, *extra])
         extra.append(f"eval.levels=[[{cfg.track.radius_noise},{cfg.track.height_noise}]]")
@@ -85,20 +110,25 @@ def main(argv: list[str]) -> dict:
     for combo in combos:  # compose and validate every child before opening any run
         cfg = load_config(combo)
         evaluation.validate(cfg)
-        evaluation.model_specs(cfg)
+        specs = evaluation.model_specs(cfg)
+    if specs:  # the trained models exist (else the make target to run), before any run opens
+        evaluation.load_trained(cfg, specs)
     cfg = load_config(overrides)
     rows = []
     with tracking.stage_run(cfg, "sweep", tags={"swept_keys": ",".join(swept)}) as parent:
-        mlflow.log_param("sweep.grid", str({k: v for k, v in swept.items()}))
-        for values, combo in zip(grid, combos):
+        mlflow.log_param("sweep.grid", str({k: [t for t, _ in v] for k, v in swept.items()}))
+        for index, (values, combo) in enumerate(zip(grid, combos)):
+            chosen = {key: value for key, (_, value) in zip(swept, values)}
+            shown = " ".join(f"{key}={text}" for key, (text, _) in zip(swept, values))
+            print(f"sweep {index + 1}/{len(grid)}: {shown}", flush=True)
             result = evaluate.main(combo, parent_run_id=parent.info.run_id)
             client = mlflow.MlflowClient()
-            for key, value in zip(swept, values):
-                client.log_param(result.run_id, f"sweep.{key}", value)
+            for key, (text, _) in zip(swept, values):
+                client.log_param(result.run_id, f"sweep.{key}", text)
             for (model, level), s in result.summary.items():
                 rows.append(
                     {
-                        **dict(zip(swept, values)),
+                        **chosen,
                         "model": model,
                         "level": result.levels[level],
                         "gates_mean": s["gates_mean"],

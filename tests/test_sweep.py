@@ -5,6 +5,7 @@ import pytest
 
 from pipeline import sweep
 from pipeline.config import ConfigError
+from pipeline.errors import StageInputError
 from tests.conftest import tracking_uri
 
 
@@ -12,31 +13,68 @@ def test_parser_accepts_aliases_config_keys_and_grids():
     swept = sweep.parse_params(
         ["samples=1,3,5", "members=1,5", "track.radius_noise=0.5,1.0"], ["scale=smoke"]
     )
-    assert swept == {
+    values = {key: [value for _, value in pairs] for key, pairs in swept.items()}
+    assert values == {
         "eval.samples": [1, 3, 5],
         "eval.members": [1, 5],
         "track.radius_noise": [0.5, 1.0],
     }
-    combo = sweep.combination_overrides({"track.radius_noise": [0.5]}, (0.5,), ["scale=smoke"])
+    point = swept["track.radius_noise"][0]
+    combo = sweep.combination_overrides({"track.radius_noise": [point]}, (point,), ["scale=smoke"])
     assert "eval.levels=[[0.5,0.0]]" in combo
+
+
+def test_hydra_grammar_lists_ranges_and_yaml_1_1_words():
+    swept = sweep.parse_params(
+        ["eval.levels=[[0,0]],[[1,2]]", "samples=range(1,4)", "vae.lr=1e-3,1e-4"], ["scale=smoke"]
+    )
+    assert [v for _, v in swept["eval.levels"]] == [[[0, 0]], [[1, 2]]]
+    assert [v for _, v in swept["eval.samples"]] == [1, 2, 3]
+    assert [v for _, v in swept["vae.lr"]] == [0.001, 0.0001]  # floats, not strings
+    combo = sweep.combination_overrides(
+        {"eval.levels": swept["eval.levels"]}, (swept["eval.levels"][1],), ["scale=smoke"]
+    )
+    assert combo[-1] == "eval.levels=[[1,2]]"
+
+
+def test_a_users_models_are_kept_when_they_include_the_generic_one():
+    swept = sweep.parse_params(["samples=1,3"], ["scale=smoke", "eval.models=[BC,BCE]"])
+    combo = sweep.combination_overrides(
+        swept, (swept["eval.samples"][0],), ["eval.models=[BC,BCE]"]
+    )
+    assert "eval.models=[BCE]" not in combo and "eval.models=[BC,BCE]" in combo
 
 
 @pytest.mark.parametrize(
     "params,match",
     [
         (["sample=1,3"], "unknown key 'sample'"),
-        (["samples="], "empty list"),
+        (["samples="], "expected key=v1,v2"),
         (["samples"], "expected key=v1,v2"),
         ([], "at least one --param"),
+        (["samples=1,3", "eval.samples=5"], "eval.samples is already swept"),
+        (["samples=range(1,"], "--param 'samples=range"),
     ],
 )
 def test_parser_errors(params, match):
-    with pytest.raises(ConfigError, match=match):
+    with pytest.raises(ConfigError, match=match) as caught:
         sweep.parse_params(params, ["scale=smoke"])
+    assert "\n" not in str(caught.value)
+
+
+def test_sweeping_samples_needs_the_generic_model_in_a_users_models():
+    with pytest.raises(ConfigError, match="add BCE to eval.models"):
+        sweep.parse_params(["samples=1,3"], ["scale=smoke", "eval.models=[BC,BCE-UI5]"])
+
+
+def test_no_trained_models_fails_before_the_sweep_run_opens(mlflow_store):
+    with pytest.raises(StageInputError, match="make train-vae"):
+        sweep.main(["--param", "samples=1,3", "scale=smoke"])
+    assert mlflow.search_runs(search_all_experiments=True, output_format="list") == []
 
 
 def test_wrong_type_fails_before_any_run(mlflow_store):
-    with pytest.raises(ConfigError, match="takes a int"):
+    with pytest.raises(ConfigError, match="takes an int"):
         sweep.main(["--param", "samples=1,three", "scale=smoke"])
     with pytest.raises(ConfigError, match="eval.samples must be at least 1"):
         sweep.main(["--param", "samples=0,1", "scale=smoke"])
