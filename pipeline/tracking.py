@@ -59,6 +59,31 @@ def checkpoint_dir(cfg: DictConfig, name: str) -> Path:
     return root / "checkpoints" / cfg.scale.name / name
 
 
+RUN_FILE = "mlflow_run_id"  # beside a training's checkpoints: the run they belong to
+
+
+def interrupted_run(ckpt_dir: Path) -> str | None:
+    """The MLflow run an interrupted training was logging to, so that its resume continues
+    that run (one metric history in the UI) rather than opening a second one."""
+    path = ckpt_dir / RUN_FILE
+    if not path.exists():
+        return None
+    try:
+        run = MlflowClient().get_run(path.read_text().strip())
+    except mlflow.exceptions.MlflowException:
+        return None
+    if run.info.lifecycle_stage != "active" or run.info.status == "FINISHED":
+        return None
+    return run.info.run_id
+
+
+def remember_run(ckpt_dir: Path, run_id: str) -> None:
+    ckpt_dir.mkdir(parents=True, exist_ok=True)
+    tmp = ckpt_dir / f"{RUN_FILE}.tmp"
+    tmp.write_text(run_id)
+    os.replace(tmp, ckpt_dir / RUN_FILE)
+
+
 def resume_point(ckpt_dir: Path, force: bool) -> str | None:
     """`last.ckpt` of an interrupted training if it loads (weights only), else None.
 
@@ -151,8 +176,11 @@ def stage_run(
     run_name: str | None = None,
     parent_run_id: str | None = None,
     tags: Mapping[str, str] | None = None,
+    run_id: str | None = None,
 ) -> Iterator[mlflow.ActiveRun]:
-    """One MLflow run around a stage; KILLED if a signal stops it (FAILED on an error)."""
+    """One MLflow run around a stage; KILLED if a signal stops it (FAILED on an error).
+
+    `run_id` continues an interrupted run (a resumed training) instead of opening a new one."""
     experiment_id = setup(cfg)
     mark_orphans(experiment_id, cfg.scale.name)
     all_tags = {
@@ -163,20 +191,21 @@ def stage_run(
         "pid": str(os.getpid()),
     }
     all_tags.update(tags or {})
-    run_id = None
+    opened = None
     try:
         with mlflow.start_run(
+            run_id=run_id,
             run_name=run_name or stage,
             parent_run_id=parent_run_id,
             nested=parent_run_id is not None,
             tags=all_tags,
         ) as run:
-            run_id = run.info.run_id
+            opened = run.info.run_id
             log_config(cfg)
             yield run
     except BaseException:
-        if run_id is not None and interrupts.received() is not None:
-            MlflowClient().set_terminated(run_id, "KILLED")
+        if opened is not None and interrupts.received() is not None:
+            MlflowClient().set_terminated(opened, "KILLED")
         raise
 
 

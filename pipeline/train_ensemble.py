@@ -218,6 +218,7 @@ def train_policy(
     monitor = "bc_val_mse" if kind == "bc" else "val_nll"
     epochs = policy["bc_epochs"] if kind == "bc" else policy["epochs"]
     lock = ckpt_dir.with_name(ckpt_dir.name + ".lock")
+    tracking.setup(cfg)
     with (
         locking.exclusive(lock, f"checkpoints {ckpt_dir}"),
         tracking.stage_run(
@@ -226,13 +227,15 @@ def train_policy(
             run_name=f"train-{kind}",
             parent_run_id=parent_run_id,
             tags={"policy": kind, "inputs": inputs_tag(policy["inputs"])},
+            run_id=tracking.interrupted_run(ckpt_dir) if resume else None,
         ) as run,
     ):
+        tracking.remember_run(ckpt_dir, run.info.run_id)
+        mlflow.set_tag("resumed_from", resume or "none")
         mlflow.log_params(
             {
                 "run_key": key,
                 **lineage,
-                "resumed_from": resume or "none",
                 "train_frames": len(train_idx),
                 "val_frames": len(val_idx),
             }

@@ -120,10 +120,15 @@ def main(overrides: list[str]) -> str:
     )
     module = CMVAEModule(vae, OmegaConf.to_container(cfg.normalisation.gate_pose))
     precision = auto_precision(vae["precision"])
+    tracking.setup(cfg)
     with (
         locking.exclusive(ckpt_dir.with_name(ckpt_dir.name + ".lock"), f"checkpoints {ckpt_dir}"),
-        tracking.stage_run(cfg, "train-vae") as run,
+        tracking.stage_run(
+            cfg, "train-vae", run_id=tracking.interrupted_run(ckpt_dir) if resume else None
+        ) as run,
     ):
+        tracking.remember_run(ckpt_dir, run.info.run_id)
+        mlflow.set_tag("resumed_from", resume or "none")
         mlflow.log_params(
             {
                 "run_key": key,
@@ -132,7 +137,6 @@ def main(overrides: list[str]) -> str:
                 "lineage.dataset_path": ",".join(str(path) for path, _ in sources),
                 "lineage.collect_run_id": collect_run.info.run_id if collect_run else "none",
                 "precision_used": precision,
-                "resumed_from": resume or "none",
             }
         )
         logger = MLFlowLogger(

@@ -57,7 +57,8 @@ def report_tally():
 
 
 def schedule(stage: str, span_s: float) -> list[tuple[signal.Signals, float]]:
-    """POINTS (signal, delay after the run opens) pairs, drawn from a seed named by the stage."""
+    """POINTS (signal, delay after the run opens) pairs, drawn from a seed named by the stage;
+    delays span the time an uninterrupted run of the stage stays open."""
     rng = np.random.default_rng(derive_seed(2026, stage))
     return [
         (SIGNALS[i % 2] if i < 2 else SIGNALS[int(rng.integers(2))], float(rng.uniform(0, span_s)))
@@ -115,30 +116,41 @@ def stop_at(stage: str, overrides: list[str], uri: str, signum, delay: float, lo
 
 
 def check_stopped(stage: str, uri: str, run_id, status: int, signum, landed: bool, log: Path):
-    tally = TALLY.setdefault(stage, {"stops": 0, "landed": 0, "recovered": 0, "equal": 0})
+    tally = TALLY.setdefault(
+        stage, {"stops": 0, "landed": 0, "after_work": 0, "recovered": 0, "equal": 0}
+    )
     tally["stops"] += 1
-    if not landed:
+    state = MlflowClient(uri).get_run(run_id).info.status if run_id else None
+    if not landed or state == "FINISHED":  # the stage's work was done (Python restores the
+        tally["after_work"] += 1  # default handler while the interpreter shuts down)
         return
     tally["landed"] += 1
     text = log.read_text()
     if signum == signal.SIGTERM:
         assert status == 128 + signal.SIGTERM, text[-2000:]
         assert "stopped by SIGTERM" in text and "Traceback" not in text, text[-2000:]
-        if run_id is not None:
-            assert MlflowClient(uri).get_run(run_id).info.status == "KILLED"
+        assert state in (None, "KILLED")
     else:
         assert status == -signal.SIGKILL
+        assert state in (None, "RUNNING")  # nothing could close it; the rerun marks it KILLED
 
 
-def check_recovered(stage: str, uri: str, run_id, folder: Path, equal: bool) -> None:
+def check_recovered(stage: str, uri: str, run_id, folder: Path, equal: bool, detail="") -> None:
     """After the rerun: the stopped run is not RUNNING, no .tmp stays, outputs equal."""
     if run_id is not None:
         assert MlflowClient(uri).get_run(run_id).info.status in ("KILLED", "FINISHED")
     assert not [p for p in folder.rglob("*.tmp")], list(folder.rglob("*.tmp"))
     assert not [r for r in runs(uri, stage) if r.info.status == "RUNNING"]
     TALLY[stage]["recovered"] += 1
-    assert equal
+    assert equal, detail
     TALLY[stage]["equal"] += 1
+
+
+def open_seconds(uri: str, stage: str, run_ids=None) -> float:
+    """From the first run of `stage` (or of `run_ids`) opening to the last one closing: the
+    window a stop can hit."""
+    done = [r for r in runs(uri, stage) if run_ids is None or r.info.run_id in run_ids]
+    return (max(r.info.end_time for r in done) - min(r.info.start_time for r in done)) / 1000
 
 
 def finished(uri: str, stage: str):
@@ -159,10 +171,9 @@ def same_metrics(a: dict[str, float], b: dict[str, float]) -> bool:
 def reference_collect(tmp_path_factory):
     folder = tmp_path_factory.mktemp("collect-reference")
     uri = store(folder)
-    start = time.perf_counter()
     with tracking_uri(uri):
         paths = collect.main(["scale=smoke", f"paths.datasets={folder / 'data'}", *SMALL_COLLECT])
-    return {name: verify(path) for name, path in paths.items()}, time.perf_counter() - start
+    return {name: verify(path) for name, path in paths.items()}, open_seconds(uri, "collect")
 
 
 @pytest.mark.parametrize("point", range(POINTS))
@@ -182,11 +193,9 @@ def test_collect_stopped_and_rerun(point, reference_collect, tmp_path):
 @pytest.fixture(scope="module")
 def reference_vae(smoke_data, tmp_path_factory):
     uri = store(tmp_path_factory.mktemp("vae-reference"))
-    start = time.perf_counter()
     with tracking_uri(uri):
         run_id = train_vae.main([*smoke_data["overrides"], *VAE])
-    seconds = time.perf_counter() - start
-    return metrics_of(MlflowClient(uri).get_run(run_id)), seconds
+    return metrics_of(MlflowClient(uri).get_run(run_id)), open_seconds(uri, "train-vae")
 
 
 @pytest.mark.parametrize("point", range(POINTS))
@@ -198,8 +207,9 @@ def test_train_vae_stopped_and_resumed(point, smoke_data, reference_vae, tmp_pat
     check_stopped("train-vae", uri, run_id, status, signum, landed, tmp_path / "log")
     with tracking_uri(uri):
         train_vae.main(overrides)
-    done = finished(uri, "train-vae")[0]
-    check_recovered("train-vae", uri, run_id, tmp_path, same_metrics(metrics_of(done), reference))
+    done = metrics_of(finished(uri, "train-vae")[0])
+    detail = {k: (done.get(k), reference.get(k)) for k in done.keys() | reference.keys()}
+    check_recovered("train-vae", uri, run_id, tmp_path, same_metrics(done, reference), detail)
 
 
 def policy_store(smoke_models, folder: Path) -> str:
@@ -215,11 +225,8 @@ def policy_store(smoke_models, folder: Path) -> str:
 def reference_policies(smoke_models):
     client = MlflowClient(smoke_models["uri"])
     metrics = {k: metrics_of(client.get_run(i)) for k, i in smoke_models["policy_runs"].items()}
-    seconds = sum(
-        (client.get_run(i).info.end_time - client.get_run(i).info.start_time) / 1000
-        for i in smoke_models["policy_runs"].values()
-    )
-    return metrics, seconds
+    ids = set(smoke_models["policy_runs"].values())
+    return metrics, open_seconds(smoke_models["uri"], "train-ensemble", ids)
 
 
 @pytest.mark.parametrize("point", range(POINTS))
@@ -250,10 +257,9 @@ def flights(uri: str, run_id: str) -> list[tuple]:
 @pytest.fixture(scope="module")
 def reference_eval(smoke_models, tmp_path_factory):
     uri = store(tmp_path_factory.mktemp("eval-reference"), copy_of=smoke_models["uri"])
-    start = time.perf_counter()
     with tracking_uri(uri):
         result = evaluate.main([*smoke_models["overrides"], *EVAL])
-    return flights(uri, result.run_id), time.perf_counter() - start
+    return flights(uri, result.run_id), open_seconds(uri, "eval")
 
 
 @pytest.mark.parametrize("point", range(POINTS))

@@ -79,12 +79,14 @@ def test_checkpoint_round_trip_weights_only(smoke_models):
 def test_rerun_reuses_then_resumes(smoke_models):
     with tracking_uri(smoke_models["uri"]):
         assert train_vae.main(smoke_models["overrides"]) == smoke_models["vae_run"]
-        # An interrupted run leaves last.ckpt and no finished run: the next call resumes.
+        # An interrupted run leaves last.ckpt and no finished run: the next call resumes it,
+        # continuing the same MLflow run.
         ckpt = train_vae.main([*smoke_models["overrides"], "vae.lr=0.0005"])
         mlflow.MlflowClient().set_terminated(ckpt, "FAILED")
         resumed = train_vae.main([*smoke_models["overrides"], "vae.lr=0.0005"])
-        params = mlflow.get_run(resumed).data.params
-    assert resumed != ckpt and params["resumed_from"].endswith("last.ckpt")
+        run = mlflow.get_run(resumed)
+    assert resumed == ckpt and run.info.status == "FINISHED"
+    assert run.data.tags["resumed_from"].endswith("last.ckpt")
 
 
 def test_bad_input(tmp_path, mlflow_store):
