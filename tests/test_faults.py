@@ -58,10 +58,14 @@ def report_tally():
 
 def schedule(stage: str, span_s: float) -> list[tuple[signal.Signals, float]]:
     """POINTS (signal, delay after the run opens) pairs, drawn from a seed named by the stage;
-    delays span the time an uninterrupted run of the stage stays open."""
+    delays span the first 60% of the time an uninterrupted run of the stage stays open (its
+    last seconds are writing results, where a stop rarely lands before the process exits)."""
     rng = np.random.default_rng(derive_seed(2026, stage))
     return [
-        (SIGNALS[i % 2] if i < 2 else SIGNALS[int(rng.integers(2))], float(rng.uniform(0, span_s)))
+        (
+            SIGNALS[i % 2] if i < 2 else SIGNALS[int(rng.integers(2))],
+            float(rng.uniform(0, 0.6 * span_s)),
+        )
         for i in range(POINTS)
     ]
 
