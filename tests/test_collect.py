@@ -100,34 +100,30 @@ def test_same_seed_same_bytes_whatever_the_workers(smoke_data, tmp_path, mlflow_
         assert not np.array_equal(a["images"][:100], b["images"][:100])
 
 
-def test_existing_dataset_is_reused(smoke_data, tmp_path, mlflow_store):
-    target = tmp_path / "data"
-    collect.main(
-        [
-            "scale=smoke",
-            f"paths.datasets={target}",
-            "collect.workers=1",
-            "collect.perception.images=50",
-            "collect.policy.images=50",
-        ]
-    )
-    mtime = (target / "policy.h5").stat().st_mtime_ns
-    collect.main(
-        [
-            "scale=smoke",
-            f"paths.datasets={target}",
-            "collect.workers=1",
-            "collect.perception.images=50",
-            "collect.policy.images=50",
-        ]
-    )
-    assert (target / "policy.h5").stat().st_mtime_ns == mtime
-    mlflow.set_tracking_uri(mlflow_store)
-    latest = mlflow.search_runs(
+SMALL = [
+    "scale=smoke",
+    "collect.workers=1",
+    "collect.perception.images=50",
+    "collect.policy.images=50",
+]
+
+
+def latest_run(uri: str):
+    mlflow.set_tracking_uri(uri)
+    return mlflow.search_runs(
         experiment_names=["drone-racing"],
         order_by=["attributes.start_time DESC"],
         output_format="list",
     )[0]
+
+
+def test_existing_dataset_is_reused(smoke_data, tmp_path, mlflow_store):
+    target = tmp_path / "data"
+    collect.main([*SMALL, f"paths.datasets={target}"])
+    mtime = (target / "policy.h5").stat().st_mtime_ns
+    collect.main([*SMALL, f"paths.datasets={target}"])
+    assert (target / "policy.h5").stat().st_mtime_ns == mtime
+    latest = latest_run(mlflow_store)
     assert latest.data.metrics["policy_reused"] == 1
 
 
@@ -217,14 +213,6 @@ def test_inspect_reports_damage_in_one_line_and_writes_its_grid_outside_a_read_o
     assert "is damaged" in proc.stderr and "force=true" in proc.stderr
 
 
-SMALL = [
-    "scale=smoke",
-    "collect.workers=1",
-    "collect.perception.images=50",
-    "collect.policy.images=50",
-]
-
-
 @pytest.mark.parametrize("damage", ["flipped chunk bytes", "ragged columns", "changed values"])
 def test_a_damaged_dataset_is_never_reused_and_comes_back_identical(damage, tmp_path, mlflow_store):
     target = tmp_path / "data"
@@ -236,12 +224,7 @@ def test_a_damaged_dataset_is_never_reused_and_comes_back_identical(damage, tmp_
     collect.main([*SMALL, f"paths.datasets={target}"])
     assert verify(paths["policy"]) == original
     assert not list(target.glob("*.tmp"))
-    mlflow.set_tracking_uri(mlflow_store)
-    latest = mlflow.search_runs(
-        experiment_names=["drone-racing"],
-        order_by=["attributes.start_time DESC"],
-        output_format="list",
-    )[0]
+    latest = latest_run(mlflow_store)
     assert latest.data.metrics["policy_reused"] == 0
     assert latest.data.metrics["perception_reused"] == 1
 
