@@ -261,8 +261,10 @@ def log_dataset(path: Path, name: str, kind: str) -> None:
     with open_dataset(path, kind) as file:
         count = len(file["images"])
         sample = file["images"][: min(64, count)]
+    digest = content_hash(path)
     mlflow.log_metric(f"{name}_images", count)
-    mlflow.log_param(f"{name}_content_hash", content_hash(path))
+    mlflow.log_param(f"{name}_content_hash", digest)
+    tracking.log_dataset(path, digest, "collected")
     mlflow.log_param(f"{name}_path", str(path))
     with tempfile.TemporaryDirectory() as tmp:
         mlflow.log_artifact(str(image_grid(sample, Path(tmp) / f"{name}_samples.png")))

@@ -143,7 +143,9 @@ def main(overrides: list[str]) -> dict[str, str]:
             mlflow.log_params(
                 {f"round{round_index + 1}_{kind}_run_id": rid for kind, rid in ids.items()}
             )
-        mlflow.log_param("dagger_content_hash", content_hash(aggregate_path(cfg)))
+        digest = content_hash(aggregate_path(cfg))
+        mlflow.log_param("dagger_content_hash", digest)
+        tracking.log_dataset(aggregate_path(cfg), digest, "collected")
     return ids
 
 

@@ -13,6 +13,7 @@ import contextlib
 import os
 import socket
 import subprocess
+import warnings
 from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any
@@ -240,6 +241,23 @@ def mark_orphans(experiment_id: str, scale: str) -> list[str]:
         client.set_terminated(run_id, "KILLED")
         print(f"marked run {run_id} KILLED: its process ended without closing it")
     return orphans
+
+
+DIGEST_CHARS = 32  # MLflow's dataset digest column holds 36 characters
+
+
+def log_dataset(path: Path, digest: str, context: str) -> None:
+    """File `path` as an input of the active run (the UI's Datasets column): name = file stem,
+    digest = its content hash (stored when it was written), context = training, validation,
+    evaluation or collected."""
+    from mlflow.data.dataset_source_registry import resolve_dataset_source
+    from mlflow.data.meta_dataset import MetaDataset
+
+    with warnings.catch_warnings():  # two registered local sources both claim file:// URIs
+        warnings.simplefilter("ignore", UserWarning)
+        source = resolve_dataset_source(Path(path).resolve().as_uri())
+    dataset = MetaDataset(source, name=Path(path).stem, digest=digest[:DIGEST_CHARS])
+    mlflow.log_input(dataset, context=context)
 
 
 def latest_finished_run(cfg: DictConfig, stage: str, extra_filter: str = "") -> Run | None:

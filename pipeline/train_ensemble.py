@@ -188,14 +188,26 @@ def main(overrides: list[str], parent_run_id: str | None = None) -> dict[str, st
             (train_idx, val_idx),
             {"lineage.vae_run_id": vae_run_id, "lineage.dataset_hash": data_hash},
             norm,
+            list(zip(paths, hashes)),
             parent_run_id,
         )
     return run_ids
 
 
 def train_policy(
-    cfg, kind, key, policy, tensors, split, lineage, norm: RangeNormaliser, parent_run_id=None
+    cfg,
+    kind,
+    key,
+    policy,
+    tensors,
+    split,
+    lineage,
+    norm: RangeNormaliser,
+    datasets: list[tuple[Path, str]],
+    parent_run_id=None,
 ) -> str:
+    """One Lightning training of `kind` in its own MLflow run; `datasets` are (path, content
+    hash) of the files it trains on, logged as the run's inputs."""
     mu, logvar, target = tensors
     train_idx, val_idx = (torch.from_numpy(i) for i in split)
     seed = policy["seed"] + (0 if kind == "bc" else 1)
@@ -240,6 +252,8 @@ def train_policy(
                 "val_frames": len(val_idx),
             }
         )
+        for path, digest in datasets:
+            tracking.log_dataset(path, digest, "training")
         logger = MLFlowLogger(
             experiment_name=cfg.tracking.experiment,
             tracking_uri=tracking.tracking_uri(cfg),

@@ -139,6 +139,8 @@ def main(overrides: list[str]) -> str:
                 "precision_used": precision,
             }
         )
+        for path, kind in sources:
+            tracking.log_dataset(path, hashes[kind], "training")
         logger = MLFlowLogger(
             experiment_name=cfg.tracking.experiment,
             tracking_uri=tracking.tracking_uri(cfg),
@@ -231,6 +233,7 @@ def log_flight_frame_errors(cfg: DictConfig, model: CMVAE, gate_norm) -> None:
         with open_dataset(path, "policy", size) as file:
             images = torch.from_numpy(file["images"][:])
             gate_pose = torch.from_numpy(file["gate_pose"][:])
+        tracking.log_dataset(path, content_hash(path), "validation")
         in_view = torch.tensor(
             [gate_in_view(g, fov, cfg.collect.perception.in_view) for g in gate_pose.numpy()]
         )

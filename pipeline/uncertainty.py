@@ -26,7 +26,7 @@ from omegaconf import DictConfig, OmegaConf
 from pipeline import cli, evaluation, tracking
 from pipeline.config import ConfigError, load_config, project_path
 from pipeline.data.normalisation import RangeNormaliser
-from pipeline.data.schema import heldout_name, open_dataset, require_dataset
+from pipeline.data.schema import content_hash, heldout_name, open_dataset, require_dataset
 from pipeline.models import plots
 from pipeline.models.mixture import (
     component_weights,
@@ -199,6 +199,8 @@ def main(overrides: list[str], parent_run_id: str | None = None) -> UncertaintyR
     roc: dict[str, list] = {name: [] for name in OOD_SCORES}
     with tracking.stage_run(cfg, "uncertainty", parent_run_id=parent_run_id) as parent:
         mlflow.log_params(lineage)
+        for path in paths.values():
+            tracking.log_dataset(path, content_hash(path), "evaluation")
         for propagation in spec.propagations:
             policy = policy_for(encoder, head, model, commands, test_time, propagation)
             scored = {}

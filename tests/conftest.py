@@ -68,3 +68,13 @@ def smoke_models(smoke_data) -> dict:
         vae_run = train_vae.main(smoke_data["overrides"])
         policy_runs = train_ensemble.main(smoke_data["overrides"])
     return {**smoke_data, "vae_run": vae_run, "policy_runs": policy_runs}
+
+
+def dataset_inputs(run) -> dict[tuple[str, str], str]:
+    """{(dataset name, context): digest} of a run's logged dataset inputs."""
+    return {
+        (i.dataset.name, next(t.value for t in i.tags if t.key == "mlflow.data.context")): (
+            i.dataset.digest
+        )
+        for i in run.inputs.dataset_inputs
+    }

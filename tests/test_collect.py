@@ -19,6 +19,7 @@ from pipeline.config import ConfigError, load_config
 from pipeline.data.dataset import RacingDataset
 from pipeline.data.schema import content_hash, open_dataset, verify
 from pipeline.errors import BusyError
+from tests.conftest import dataset_inputs
 from tests.test_schema import DAMAGE, flip_chunk_bytes
 
 
@@ -76,6 +77,9 @@ def test_mlflow_run(smoke_data):
     assert run.data.metrics["policy_expert_gates_passed"] > 0
     assert run.data.metrics["heldout-1.5-2.5_images"] == 100
     assert run.data.params["policy_content_hash"] == content_hash(smoke_data["paths"]["policy"])
+    inputs = dataset_inputs(run)
+    assert {name for name, _ in inputs} == set(smoke_data["paths"])
+    assert inputs[("policy", "collected")] == content_hash(smoke_data["paths"]["policy"])[:32]
     artifacts = {a.path for a in mlflow.MlflowClient().list_artifacts(run.info.run_id)}
     assert {"perception_samples.png", "policy_samples.png"} <= artifacts
 

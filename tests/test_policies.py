@@ -13,7 +13,7 @@ from pipeline.errors import StageInputError
 from pipeline.models.cmvae import CMVAE
 from pipeline.models.policies import PolicyEnsemble, gaussian_nll
 from pipeline.train_ensemble import encode_dataset
-from tests.conftest import tracking_uri
+from tests.conftest import dataset_inputs, tracking_uri
 
 
 def separate_members(ensemble: PolicyEnsemble) -> list[nn.Module]:
@@ -95,6 +95,7 @@ def test_training_runs(smoke_models):
         assert run.info.status == "FINISHED" and run.data.tags["stage"] == "train-ensemble"
         assert run.data.params["lineage.vae_run_id"] == smoke_models["vae_run"]
         assert "train_samples_per_s" in run.data.metrics
+        assert set(dataset_inputs(run)) == {("policy", "training")}
     metrics = runs["ensemble"].data.metrics
     assert {"val_mse", "val_nll", *(f"val_nll_m{i}" for i in range(5))} <= set(metrics)
     assert "bc_val_mse" in runs["bc"].data.metrics

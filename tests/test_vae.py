@@ -10,7 +10,7 @@ from pipeline.config import ConfigError, load_config
 from pipeline.data.schema import content_hash
 from pipeline.errors import StageInputError
 from pipeline.models.cmvae import CMVAE, gaussian_kl
-from tests.conftest import tracking_uri
+from tests.conftest import dataset_inputs, tracking_uri
 
 
 def test_kl_matches_torch_distributions():
@@ -34,6 +34,10 @@ def test_training_run(smoke_models):
     mlflow.set_tracking_uri(smoke_models["uri"])
     run = mlflow.get_run(smoke_models["vae_run"])
     assert run.info.status == "FINISHED" and run.data.tags["stage"] == "train-vae"
+    inputs = dataset_inputs(run)
+    paths = smoke_models["paths"]
+    assert inputs[("perception", "training")] == content_hash(paths["perception"])[:32]
+    assert ("policy", "training") in inputs and ("heldout-1-2", "validation") in inputs
     for name in (
         "train_loss",
         "val_loss",
