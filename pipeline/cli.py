@@ -24,11 +24,10 @@ def run(main: Callable[[list[str]], object], argv: list[str] | None = None) -> N
     except EXPECTED_ERRORS as error:
         print(f"error: {error}", file=sys.stderr)
         sys.exit(2)
-    except (KeyboardInterrupt, SystemExit) as error:
+    except (KeyboardInterrupt, SystemExit):
         signum = interrupts.received()
         if signum is None:  # an ordinary sys.exit, not a stop request
             raise
-        del error
         print(
             f"error: stopped by {signum.name}; its MLflow run is marked KILLED and nothing "
             "half-written was kept: run the same command again to resume or redo it",

@@ -19,7 +19,6 @@ from pathlib import Path
 from typing import Any
 
 import mlflow
-import torch
 from mlflow.entities import Run
 from mlflow.tracking import MlflowClient
 from omegaconf import DictConfig, OmegaConf
@@ -58,48 +57,6 @@ def checkpoint_dir(cfg: DictConfig, name: str) -> Path:
         else PROJECT_ROOT / "mlruns"
     )
     return root / "checkpoints" / cfg.scale.name / name
-
-
-RUN_FILE = "mlflow_run_id"  # beside a training's checkpoints: the run they belong to
-
-
-def interrupted_run(ckpt_dir: Path) -> str | None:
-    """The MLflow run an interrupted training was logging to, so that its resume continues
-    that run (one metric history in the UI) rather than opening a second one."""
-    path = ckpt_dir / RUN_FILE
-    if not path.exists():
-        return None
-    try:
-        run = MlflowClient().get_run(path.read_text().strip())
-    except mlflow.exceptions.MlflowException:
-        return None
-    if run.info.lifecycle_stage != "active" or run.info.status == "FINISHED":
-        return None
-    return run.info.run_id
-
-
-def remember_run(ckpt_dir: Path, run_id: str) -> None:
-    ckpt_dir.mkdir(parents=True, exist_ok=True)
-    tmp = ckpt_dir / f"{RUN_FILE}.tmp"
-    tmp.write_text(run_id)
-    os.replace(tmp, ckpt_dir / RUN_FILE)
-
-
-def resume_point(ckpt_dir: Path, force: bool) -> str | None:
-    """`last.ckpt` of an interrupted training if it loads (weights only), else None.
-
-    A checkpoint cut short by a hard kill is deleted with a note, so the rerun trains from the
-    start instead of failing on it every time."""
-    last = ckpt_dir / "last.ckpt"
-    if force or not last.exists():
-        return None
-    try:
-        torch.load(last, map_location="cpu", weights_only=True)
-    except Exception as error:  # truncated zip, bad pickle: any reason means unusable
-        print(f"discarding damaged checkpoint {last} ({type(error).__name__}); training afresh")
-        last.unlink()
-        return None
-    return str(last)
 
 
 def require_writable(uri: str) -> None:

@@ -39,14 +39,13 @@ from pipeline.data.schema import (
     open_dataset,
     require_dataset,
 )
-from pipeline.models import plots
+from pipeline.models import plots, training
 from pipeline.models.cmvae import CMVAE
 from pipeline.models.inputs import inputs_tag, policy_inputs, validate_inputs
 from pipeline.models.mixture import mixture_moments
 from pipeline.models.policies import PolicyEnsemble, bc_mlp
 from pipeline.models.policy_module import POLICY_KINDS, PolicyModule, sample_latent
 from pipeline.models.store import find_run, load_weights, save_weights
-from pipeline.models.training import EpochSeed
 from pipeline.sim.geometry import COMMAND_FIELDS, COMMAND_UNITS
 from pipeline.train_vae import load_cmvae
 
@@ -226,7 +225,7 @@ def train_policy(
     )
     module = PolicyModule(kind, policy, mu.shape[1])
     ckpt_dir = tracking.checkpoint_dir(cfg, f"train-{kind}-{key}")
-    resume = tracking.resume_point(ckpt_dir, cfg.force)
+    resume = training.resume_point(ckpt_dir, cfg.force)
     monitor = "bc_val_mse" if kind == "bc" else "val_nll"
     epochs = policy["bc_epochs"] if kind == "bc" else policy["epochs"]
     lock = ckpt_dir.with_name(ckpt_dir.name + ".lock")
@@ -239,10 +238,10 @@ def train_policy(
             run_name=f"train-{kind}",
             parent_run_id=parent_run_id,
             tags={"policy": kind, "inputs": inputs_tag(policy["inputs"])},
-            run_id=tracking.interrupted_run(ckpt_dir) if resume else None,
+            run_id=training.interrupted_run(ckpt_dir) if resume else None,
         ) as run,
     ):
-        tracking.remember_run(ckpt_dir, run.info.run_id)
+        training.remember_run(ckpt_dir, run.info.run_id)
         mlflow.set_tag("resumed_from", resume or "none")
         mlflow.log_params(
             {
@@ -267,7 +266,7 @@ def train_policy(
             accelerator="auto",
             devices=1,
             logger=logger,
-            callbacks=[best, EpochSeed(seed)],
+            callbacks=[best, training.EpochSeed(seed)],
             log_every_n_steps=50,
             enable_model_summary=False,
             default_root_dir=str(ckpt_dir),

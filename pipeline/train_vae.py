@@ -39,10 +39,9 @@ from pipeline.data.schema import (
     open_dataset,
     require_dataset,
 )
-from pipeline.models import plots
+from pipeline.models import plots, training
 from pipeline.models.cmvae import CMVAE
 from pipeline.models.store import find_run, load_weights, save_weights
-from pipeline.models.training import EpochSeed
 from pipeline.models.vae_module import CMVAEModule, flight_frame_errors
 from pipeline.sim.geometry import GATE_POSE_FIELDS, gate_in_view
 
@@ -103,7 +102,7 @@ def main(overrides: list[str]) -> str:
             )
             return done.info.run_id
     ckpt_dir = tracking.checkpoint_dir(cfg, f"train-vae-{key}")
-    resume = tracking.resume_point(ckpt_dir, cfg.force)
+    resume = training.resume_point(ckpt_dir, cfg.force)
     collect_run = tracking.latest_finished_run(
         cfg, "collect", f"params.perception_content_hash = '{hashes['perception']}'"
     )
@@ -124,10 +123,10 @@ def main(overrides: list[str]) -> str:
     with (
         locking.exclusive(ckpt_dir.with_name(ckpt_dir.name + ".lock"), f"checkpoints {ckpt_dir}"),
         tracking.stage_run(
-            cfg, "train-vae", run_id=tracking.interrupted_run(ckpt_dir) if resume else None
+            cfg, "train-vae", run_id=training.interrupted_run(ckpt_dir) if resume else None
         ) as run,
     ):
-        tracking.remember_run(ckpt_dir, run.info.run_id)
+        training.remember_run(ckpt_dir, run.info.run_id)
         mlflow.set_tag("resumed_from", resume or "none")
         mlflow.log_params(
             {
@@ -155,7 +154,7 @@ def main(overrides: list[str]) -> str:
             devices=1,
             precision=precision,
             logger=logger,
-            callbacks=[best, EpochSeed(vae["seed"])],
+            callbacks=[best, training.EpochSeed(vae["seed"])],
             deterministic=False,
             log_every_n_steps=50,
             enable_model_summary=False,
