@@ -19,6 +19,8 @@ from pathlib import Path
 from typing import Any
 
 import mlflow
+from mlflow.data.dataset_source_registry import resolve_dataset_source
+from mlflow.data.meta_dataset import MetaDataset
 from mlflow.entities import Run
 from mlflow.tracking import MlflowClient
 from omegaconf import DictConfig, OmegaConf
@@ -207,9 +209,6 @@ def log_dataset(path: Path, digest: str, context: str) -> None:
     """File `path` as an input of the active run (the UI's Datasets column): name = file stem,
     digest = its content hash (stored when it was written), context = training, validation,
     evaluation or collected."""
-    from mlflow.data.dataset_source_registry import resolve_dataset_source
-    from mlflow.data.meta_dataset import MetaDataset
-
     with warnings.catch_warnings():  # two registered local sources both claim file:// URIs
         warnings.simplefilter("ignore", UserWarning)
         source = resolve_dataset_source(Path(path).resolve().as_uri())
