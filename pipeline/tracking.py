@@ -159,6 +159,7 @@ def stage_run(
             parent_run_id=parent_run_id,
             nested=parent_run_id is not None,
             tags=all_tags,
+            log_system_metrics=True,  # CPU, memory, disk, GPU when present (psutil)
         ) as run:
             opened = run.info.run_id
             log_config(cfg)

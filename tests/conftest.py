@@ -11,6 +11,9 @@ import pytest
 
 from pipeline.config import as_dict, load_config
 
+# Stage runs log system metrics every 10 s by default; smoke runs are shorter than that.
+os.environ.setdefault("MLFLOW_SYSTEM_METRICS_SAMPLING_INTERVAL", "1")
+
 
 @pytest.fixture
 def cfg():

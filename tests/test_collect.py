@@ -77,6 +77,7 @@ def test_mlflow_run(smoke_data):
     assert run.data.metrics["policy_expert_gates_passed"] > 0
     assert run.data.metrics["heldout-1.5-2.5_images"] == 100
     assert run.data.params["policy_content_hash"] == content_hash(smoke_data["paths"]["policy"])
+    assert "system/cpu_utilization_percentage" in run.data.metrics  # psutil system metrics
     inputs = dataset_inputs(run)
     assert {name for name, _ in inputs} == set(smoke_data["paths"])
     assert inputs[("policy", "collected")] == content_hash(smoke_data["paths"]["policy"])[:32]
