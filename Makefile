@@ -8,7 +8,7 @@ STAMP := $(VENV)/.installed-stamp
 
 .DEFAULT_GOAL := help
 UI_PORT ?= 5000
-.PHONY: help setup all collect train-vae train-ensemble eval study dagger compare report sweep fly ui test bench lint clean-data
+.PHONY: help setup all collect train-vae train-ensemble eval study dagger compare report sweep fly ui test test-fast bench lint clean-data
 
 help: ## list the targets
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  make %-16s %s\n", $$1, $$2}'
@@ -70,8 +70,12 @@ test: setup ## run the test suite (real pybullet, PyFlyt, HDF5 and MLflow; smoke
 bench: setup ## benchmarks, logged to MLflow with stage=bench
 	$(PY) -m benchmarks.run scale=$(SCALE) $(ARGS)
 
-lint: setup ## ruff
+lint: setup ## ruff: lint rules and formatting
 	$(PY) -m ruff check pipeline tests benchmarks
+	$(PY) -m ruff format --check pipeline tests benchmarks
+
+test-fast: setup ## the test suite without the fault-injection tests (pytest -m "not faults")
+	$(PY) -m pytest -q -m "not faults" $(PYTEST_ARGS)
 
 clean-data: ## remove datasets/$(SCALE)
 	rm -rf datasets/$(SCALE)
