@@ -290,6 +290,7 @@ def train_policy(
         log_prediction_plot(
             module.eval(), kind, mu[val_idx], logvar[val_idx], target[val_idx], norm
         )
+        training.archive_checkpoints(ckpt_dir, best.best_model_path)
         final = {k: round(float(v), 4) for k, v in trainer.callback_metrics.items()}
         print(f"train-ensemble [{kind}]:", json.dumps(dict(sorted(final.items()))))
         return run.info.run_id

@@ -177,6 +177,7 @@ def main(overrides: list[str]) -> str:
         )
         log_figures(best_module.model.eval(), data, module.gate_norm)
         log_flight_frame_errors(cfg, best_module.model, module.gate_norm)
+        training.archive_checkpoints(ckpt_dir, best.best_model_path)
         final = {k: float(v) for k, v in trainer.callback_metrics.items()}
         print("train-vae:", json.dumps({k: round(v, 4) for k, v in sorted(final.items())}))
         return run.info.run_id

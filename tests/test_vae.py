@@ -5,7 +5,7 @@ import pytest
 import torch
 from torch.distributions import Normal, kl_divergence
 
-from pipeline import train_vae
+from pipeline import tracking, train_vae
 from pipeline.config import ConfigError, load_config
 from pipeline.data.schema import content_hash
 from pipeline.errors import StageInputError
@@ -80,17 +80,15 @@ def test_checkpoint_round_trip_weights_only(smoke_models):
     torch.testing.assert_close(model.encode(x), again.encode(x))
 
 
-def test_rerun_reuses_then_resumes(smoke_models):
+def test_rerun_reuses_and_the_checkpoint_lives_in_the_run(smoke_models):
+    """Resuming an interrupted training is tested by stopping it (tests/test_faults.py)."""
     with tracking_uri(smoke_models["uri"]):
         assert train_vae.main(smoke_models["overrides"]) == smoke_models["vae_run"]
-        # An interrupted run leaves last.ckpt and no finished run: the next call resumes it,
-        # continuing the same MLflow run.
-        ckpt = train_vae.main([*smoke_models["overrides"], "vae.lr=0.0005"])
-        mlflow.MlflowClient().set_terminated(ckpt, "FAILED")
-        resumed = train_vae.main([*smoke_models["overrides"], "vae.lr=0.0005"])
-        run = mlflow.get_run(resumed)
-    assert resumed == ckpt and run.info.status == "FINISHED"
-    assert run.data.tags["resumed_from"].endswith("last.ckpt")
+        cfg = load_config(smoke_models["overrides"])
+        folders = list(tracking.checkpoint_dir(cfg, "x").parent.glob("train-vae-*"))
+        artifacts = mlflow.MlflowClient().list_artifacts(smoke_models["vae_run"], "checkpoints")
+    assert [a.path for a in artifacts] == ["checkpoints/best.ckpt"]
+    assert not [f for f in folders if f.is_dir()]  # removed once the run finished
 
 
 def test_bad_input(tmp_path, mlflow_store):

@@ -12,6 +12,7 @@ makes epoch k the same whether or not the process was stopped before it.
 from __future__ import annotations
 
 import os
+import shutil
 from pathlib import Path
 
 import lightning as L
@@ -72,3 +73,12 @@ def resume_point(ckpt_dir: Path, force: bool) -> str | None:
         last.unlink()
         return None
     return str(last)
+
+
+def archive_checkpoints(ckpt_dir: Path, best_path: str) -> None:
+    """A finished training's best checkpoint goes into its MLflow run (`checkpoints/best.ckpt`)
+    and its local folder is removed: nothing is left to resume, and finished runs are reused
+    through MLflow."""
+    if best_path:
+        mlflow.log_artifact(best_path, "checkpoints")
+    shutil.rmtree(ckpt_dir, ignore_errors=True)
