@@ -263,7 +263,7 @@ def reference_eval(smoke_models, tmp_path_factory):
     uri = store(tmp_path_factory.mktemp("eval-reference"), copy_of=smoke_models["uri"])
     with tracking_uri(uri):
         result = evaluate.main([*smoke_models["overrides"], *EVAL])
-    return flights(uri, result.run_id), open_seconds(uri, "eval")
+    return flights(uri, result.run_id), open_seconds(uri, "eval", {result.run_id})
 
 
 @pytest.mark.parametrize("point", range(POINTS))
