@@ -26,23 +26,23 @@ setup: $(STAMP) ## create .venv and install the package with its test extras
 all: collect train-vae train-ensemble dagger eval compare report ## run every stage in order at SCALE
 
 collect: setup ## perception, policy and held-out datasets -> datasets/$(SCALE)/
-	$(PY) -m pipeline.collect scale=$(SCALE) $(ARGS)
+	$(PY) -m pipeline.stages.collect scale=$(SCALE) $(ARGS)
 
 train-vae: setup ## CM-VAE on the perception set -> MLflow run (stage=train-vae)
-	$(PY) -m pipeline.train_vae scale=$(SCALE) $(ARGS)
+	$(PY) -m pipeline.stages.train_vae scale=$(SCALE) $(ARGS)
 
 train-ensemble: setup ## BC baseline + policy ensemble on the frozen encoder -> MLflow runs
-	$(PY) -m pipeline.train_ensemble scale=$(SCALE) $(ARGS)
+	$(PY) -m pipeline.stages.train_ensemble scale=$(SCALE) $(ARGS)
 
 eval: setup ## Table 1 (closed-loop flights) and the uncertainty-quality scores
-	$(PY) -m pipeline.eval scale=$(SCALE) $(ARGS)
-	$(PY) -m pipeline.uncertainty scale=$(SCALE) $(ARGS)
+	$(PY) -m pipeline.stages.eval scale=$(SCALE) $(ARGS)
+	$(PY) -m pipeline.stages.uncertainty scale=$(SCALE) $(ARGS)
 
 dagger: setup ## on-policy rounds: fly the policies, expert labels, retrain on policy + dagger.h5
-	$(PY) -m pipeline.dagger scale=$(SCALE) $(ARGS)
+	$(PY) -m pipeline.stages.dagger scale=$(SCALE) $(ARGS)
 
 study: setup ## powered Table 1: study.seeds trainings x study.tracks tracks, paired intervals (not in make all)
-	$(PY) -m pipeline.study scale=$(SCALE) $(ARGS)
+	$(PY) -m pipeline.stages.study scale=$(SCALE) $(ARGS)
 
 compare: setup ## closed-loop sweeps of policy.propagation and policy.action (BCE-UI5)
 	$(PY) -m pipeline.sweep --param policy.propagation=mc,unscented,mean \
@@ -51,7 +51,7 @@ compare: setup ## closed-loop sweeps of policy.propagation and policy.action (BC
 		scale=$(SCALE) "eval.models=[BCE-UI5]" $(ARGS)
 
 report: setup ## one self-contained HTML page from MLflow -> reports/$(SCALE)/report.html
-	$(PY) -m pipeline.report scale=$(SCALE) $(ARGS)
+	$(PY) -m pipeline.stages.report scale=$(SCALE) $(ARGS)
 
 sweep: setup ## e.g. make sweep SWEEP="--param samples=1,3,5"
 	$(PY) -m pipeline.sweep $(SWEEP) scale=$(SCALE) $(ARGS)
@@ -62,7 +62,7 @@ ui: setup ## MLflow UI of the project's store (MLFLOW_TRACKING_URI if set) on ht
 		--host 127.0.0.1 --port $(UI_PORT)
 
 fly: setup ## fly the expert on seeded tracks (ARGS="track.radius_noise=1.5 track.height_noise=2.5")
-	$(PY) -m pipeline.fly scale=$(SCALE) $(ARGS)
+	$(PY) -m pipeline.stages.fly scale=$(SCALE) $(ARGS)
 
 test: setup ## run the test suite (real pybullet, PyFlyt, HDF5 and MLflow; smoke scale)
 	$(PY) -m pytest -q $(PYTEST_ARGS)

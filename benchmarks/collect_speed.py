@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from pipeline.data import collect as units
+from pipeline.data import units
 from pipeline.sim.factory import build_track
 
 

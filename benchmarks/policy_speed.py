@@ -10,7 +10,7 @@ from omegaconf import DictConfig
 from tensordict.nn import TensorDictModule
 
 from benchmarks.timing import median_us
-from pipeline import evaluation
+from pipeline import closed_loop
 from pipeline.config import as_dict
 from pipeline.data.normalisation import RangeNormaliser
 from pipeline.errors import StageInputError
@@ -24,10 +24,9 @@ from pipeline.models.predictive import (
     PredictivePolicy,
     policy_for,
 )
+from pipeline.models.store import build_head, cmvae_from_payload
 from pipeline.sim.env import DroneRacingEnv
 from pipeline.sim.rollout import fly
-from pipeline.train_ensemble import build_head
-from pipeline.train_vae import cmvae_from_payload
 
 
 def naive_head(head: PolicyEnsemble, z: torch.Tensor, members: int):
@@ -104,7 +103,7 @@ class PayAndFollowExpert(torch.nn.Module):
         return expert_action
 
 
-def closed_loop(plain: dict, world_rate: float) -> dict[str, float]:
+def closed_loop_speed(plain: dict, world_rate: float) -> dict[str, float]:
     torch.set_num_threads(1)
     env = DroneRacingEnv(plain, laps=1)
     norm = RangeNormaliser.from_cfg(plain["normalisation"]["commands"])
@@ -150,7 +149,7 @@ def gates_per_policy_ms(cfg: DictConfig) -> dict[str, float]:
     """
     try:
         specs = {"BCE": ModelSpec("BCE", "ensemble", 1, cfg.eval.members)}
-        encoder_payload, heads, _ = evaluation.load_trained(cfg, specs)
+        encoder_payload, heads, _ = closed_loop.load_trained(cfg, specs)
     except StageInputError as error:
         print(f"gates per policy ms: skipped ({error})")
         return {}
@@ -159,7 +158,7 @@ def gates_per_policy_ms(cfg: DictConfig) -> dict[str, float]:
     encoder = cmvae_from_payload(encoder_payload)
     head = build_head(heads[("ensemble", LATENT, 0)])
     norm = RangeNormaliser.from_cfg(plain["normalisation"]["commands"])
-    job = evaluation.make_jobs(["BCE"], [cfg.eval.levels[0]], 1, 1, cfg.eval.seed)[0]
+    job = closed_loop.make_jobs(["BCE"], [cfg.eval.levels[0]], 1, 1, cfg.eval.seed)[0]
     env = DroneRacingEnv(plain)
     env.radius_noise, env.height_noise = job.radius_noise, job.height_noise
     out = {}

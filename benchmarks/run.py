@@ -14,7 +14,7 @@ import mlflow
 from omegaconf import OmegaConf
 
 from benchmarks import collect_speed, policy_speed, response, training_speed
-from pipeline import cli, evaluation, tracking
+from pipeline import cli, closed_loop, tracking
 from pipeline.config import as_dict, load_config
 
 GOALS = {  # metric: (goal, higher is better)
@@ -55,13 +55,13 @@ def main(overrides: list[str]) -> dict[str, float]:
         )
         results.update(training_speed.ensemble())
         results.update(policy_speed.latency(plain))
-        results.update(policy_speed.closed_loop(plain, results["pyflyt_sim_s_per_wall_s"]))
+        results.update(policy_speed.closed_loop_speed(plain, results["pyflyt_sim_s_per_wall_s"]))
         results.update(policy_speed.gates_per_policy_ms(cfg))
         mlflow.log_metrics(results)
         mlflow.log_dict(results, "bench.json")
         rows = [goal_row(name, value) for name, value in results.items()]
         with tempfile.TemporaryDirectory() as tmp:
-            for path in evaluation.write_table(rows, Path(tmp), "bench")[:2]:
+            for path in closed_loop.write_table(rows, Path(tmp), "bench")[:2]:
                 mlflow.log_artifact(str(path))
     print(f"{'metric':42s} {'value':>10s}  goal")
     for row in rows:

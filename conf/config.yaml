@@ -1,6 +1,6 @@
 # Root config. One group per folder; `scale` (smoke | default | paper) comes last so it can
 # resize every other group. Override anything from the command line, e.g.
-#   python -m pipeline.collect scale=smoke collect.seed=3
+#   python -m pipeline.stages.collect scale=smoke collect.seed=3
 defaults:
   - sim: pyflyt
   - track: circle

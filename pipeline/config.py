@@ -13,6 +13,7 @@ from hydra.errors import HydraException
 from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
+from pipeline import choices
 from pipeline.errors import ConfigError
 
 PROJECT_ROOT = Path(__file__).resolve().parent.parent
@@ -131,10 +132,45 @@ def describe_shape(value) -> str:
     return type_name(value)
 
 
+# Settings with a fixed set of values (a list setting: each of its elements).
+CHOICES: dict[str, type[choices.StrEnum]] = {
+    "vae.decoder": choices.Decoder,
+    "vae.gate_head": choices.GateHead,
+    "vae.precision": choices.Precision,
+    "policy.kinds": choices.PolicyKind,
+    "policy.inputs": choices.PolicyInput,
+    "policy.propagation": choices.Propagation,
+    "policy.action": choices.Action,
+    "uncertainty.propagations": choices.Propagation,
+    "fly.pilot": choices.Pilot,
+}
+# [low, high] settings: low < high.
+INTERVALS = ("collect.perception.distance", "collect.perception.height")
+
+
+def _check_values(cfg: DictConfig) -> None:
+    """Choices and intervals, one `ConfigError` naming the key and what it takes."""
+    for key, choice in CHOICES.items():
+        value = OmegaConf.select(cfg, key)
+        chosen = list(value) if OmegaConf.is_list(value) else [value]
+        accepted = choices.values(choice)
+        if not chosen or any(item not in accepted for item in chosen):
+            shown = OmegaConf.to_container(value) if OmegaConf.is_list(value) else value
+            what = "a list of" if OmegaConf.is_list(value) else "one of"
+            raise ConfigError(f"{key} takes {what} {', '.join(accepted)}; got {shown!r}")
+        if len(set(chosen)) != len(chosen):
+            raise ConfigError(f"{key} names a value twice: {OmegaConf.to_container(value)!r}")
+    for key in INTERVALS:
+        value = list(OmegaConf.select(cfg, key))
+        if len(value) != 2 or not value[0] < value[1]:
+            raise ConfigError(f"{key} is an interval [low, high] with low < high; got {value!r}")
+
+
 def load_config(overrides: list[str] | tuple[str, ...] = ()) -> DictConfig:
     overrides = list(overrides)
     cfg = _compose(overrides)
     _check_against_defaults(cfg, overrides)
+    _check_values(cfg)
     OmegaConf.set_struct(cfg, True)
     return cfg
 

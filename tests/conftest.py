@@ -51,7 +51,7 @@ def tracking_uri(uri: str):
 @pytest.fixture(scope="session")
 def smoke_data(tmp_path_factory) -> dict:
     """One real smoke-scale collection (two worker processes) into its own MLflow store."""
-    from pipeline import collect
+    from pipeline.stages import collect
 
     root = tmp_path_factory.mktemp("smoke")
     (root / "mlruns").mkdir()
@@ -65,7 +65,7 @@ def smoke_data(tmp_path_factory) -> dict:
 @pytest.fixture(scope="session")
 def smoke_models(smoke_data) -> dict:
     """The CM-VAE and both policies trained at smoke scale on the smoke data, same store."""
-    from pipeline import train_ensemble, train_vae
+    from pipeline.stages import train_ensemble, train_vae
 
     with tracking_uri(smoke_data["uri"]):
         vae_run = train_vae.main(smoke_data["overrides"])

@@ -14,11 +14,12 @@ import torch
 import yaml
 from torch.utils.data import DataLoader
 
-from pipeline import collect, locking
+from pipeline import locking
 from pipeline.config import ConfigError, load_config
 from pipeline.data.dataset import RacingDataset
 from pipeline.data.schema import content_hash, open_dataset, verify
 from pipeline.errors import BusyError
+from pipeline.stages import collect
 from tests.conftest import dataset_inputs
 from tests.test_schema import DAMAGE, flip_chunk_bytes
 
@@ -154,7 +155,7 @@ def test_bad_input_fails_before_any_work(override, match, tmp_path, mlflow_store
 
 def test_cli_error_is_one_line(mlflow_store):
     proc = subprocess.run(
-        [sys.executable, "-m", "pipeline.collect", "scale=smoke", "track.gates=3"],
+        [sys.executable, "-m", "pipeline.stages.collect", "scale=smoke", "track.gates=3"],
         capture_output=True,
         text=True,
     )

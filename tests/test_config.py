@@ -31,6 +31,15 @@ def test_scales_compose():
         ("vae_run_id=123", "run id or path"),
         ("scale=huge", "scale is a config group, one of default, paper, smoke"),
         ("track=[1,2]", "track is a config group"),
+        ("vae.decoder=heavy", "vae.decoder takes one of light, reference; got 'heavy'"),
+        ("vae.gate_head=x", "vae.gate_head takes one of unconstrained, constrained"),
+        ("policy.propagation=foo", "policy.propagation takes one of mc, unscented, mean"),
+        ("policy.action=x", "policy.action takes one of mean, mode"),
+        ("fly.pilot=nobody", "fly.pilot takes one of expert"),
+        ("policy.kinds=[bc,bc]", "policy.kinds names a value twice"),
+        ("policy.inputs=[latent,pose]", "policy.inputs takes a list of latent, gate_pose"),
+        ("uncertainty.propagations=[mc,foo]", "uncertainty.propagations takes a list of mc"),
+        ("collect.perception.distance=[8,0.5]", r"distance is an interval \[low, high\]"),
     ],
 )
 def test_bad_overrides(override, match):

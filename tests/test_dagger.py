@@ -3,9 +3,9 @@
 import mlflow
 import pytest
 
-from pipeline import dagger
 from pipeline.config import ConfigError
 from pipeline.data.schema import open_dataset
+from pipeline.stages import dagger
 from tests.conftest import tracking_uri
 
 

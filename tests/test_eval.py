@@ -6,10 +6,10 @@ import mlflow
 import numpy as np
 import pytest
 
-from pipeline import eval as evaluate
-from pipeline import evaluation
+from pipeline import closed_loop
 from pipeline.config import ConfigError
 from pipeline.models.predictive import STD_KEYS
+from pipeline.stages import eval as evaluate
 from tests.conftest import tracking_uri
 
 
@@ -89,12 +89,12 @@ def test_failure_auroc_on_constructed_flights():
     rising = flight_rows(["crash", "time_limit"], rise_s=0.5)
     # the score rises in the last 0.5 s of every flight, the window is the last 1 s of failures
     expected = brute_force(rising, window_s=1.0)
-    got = evaluation.failure_aurocs(rising, window_s=1.0)
+    got = closed_loop.failure_aurocs(rising, window_s=1.0)
     assert got["failure_auroc_total"] == pytest.approx(expected)
     assert 0.5 < got["failure_auroc_total"] < 1.0
     only_crash = flight_rows(["crash"], rise_s=1.0)
-    assert evaluation.failure_aurocs(only_crash, 1.0)["failure_auroc_epistemic"] == 1.0
-    assert evaluation.failure_aurocs(flight_rows(["finished", "time_limit"]), 1.0) == {}
+    assert closed_loop.failure_aurocs(only_crash, 1.0)["failure_auroc_epistemic"] == 1.0
+    assert closed_loop.failure_aurocs(flight_rows(["finished", "time_limit"]), 1.0) == {}
 
 
 def brute_force(rows, window_s):

@@ -24,11 +24,11 @@ import numpy as np
 import pytest
 from mlflow.tracking import MlflowClient
 
-from pipeline import collect, train_ensemble, train_vae
-from pipeline import eval as evaluate
 from pipeline.config import PROJECT_ROOT
 from pipeline.data.schema import verify
 from pipeline.seeding import derive_seed
+from pipeline.stages import collect, train_ensemble, train_vae
+from pipeline.stages import eval as evaluate
 from tests.conftest import tracking_uri
 
 pytestmark = pytest.mark.faults

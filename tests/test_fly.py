@@ -11,7 +11,7 @@ def test_fly_prints_json_lines_and_a_summary(tmp_path):
         [
             sys.executable,
             "-m",
-            "pipeline.fly",
+            "pipeline.stages.fly",
             "scale=smoke",
             "track.radius_noise=1.0",
             "track.height_noise=2.0",
@@ -33,11 +33,11 @@ def test_fly_prints_json_lines_and_a_summary(tmp_path):
 
 def test_unknown_pilot():
     proc = subprocess.run(
-        [sys.executable, "-m", "pipeline.fly", "scale=smoke", "fly.pilot=nobody"],
+        [sys.executable, "-m", "pipeline.stages.fly", "scale=smoke", "fly.pilot=nobody"],
         capture_output=True,
         text=True,
     )
-    assert proc.returncode == 2 and "accepted: ['expert']" in proc.stderr
+    assert proc.returncode == 2 and "fly.pilot takes one of expert" in proc.stderr
 
 
 @pytest.mark.parametrize(
@@ -46,7 +46,7 @@ def test_unknown_pilot():
 )
 def test_bad_track_is_one_line(override, match):
     proc = subprocess.run(
-        [sys.executable, "-m", "pipeline.fly", "scale=smoke", override],
+        [sys.executable, "-m", "pipeline.stages.fly", "scale=smoke", override],
         capture_output=True,
         text=True,
     )

@@ -7,12 +7,12 @@ import pytest
 import torch
 from torch import nn
 
-from pipeline import train_ensemble
 from pipeline.config import ConfigError
 from pipeline.errors import StageInputError
 from pipeline.models.cmvae import CMVAE
 from pipeline.models.policies import PolicyEnsemble, gaussian_nll
-from pipeline.train_ensemble import encode_dataset
+from pipeline.models.policy_training import encode_dataset
+from pipeline.stages import train_ensemble
 from tests.conftest import dataset_inputs, tracking_uri
 
 

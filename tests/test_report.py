@@ -6,9 +6,9 @@ import re
 import mlflow
 import pytest
 
-from pipeline import eval as evaluate
-from pipeline import report, sweep, uncertainty
 from pipeline.errors import StageInputError
+from pipeline.stages import eval as evaluate
+from pipeline.stages import report, sweep, uncertainty
 from tests.conftest import tracking_uri
 
 

@@ -5,8 +5,8 @@ import csv
 import mlflow
 import pytest
 
-from pipeline import study
 from pipeline.config import ConfigError
+from pipeline.stages import study
 from tests.conftest import tracking_uri
 
 MODELS = "eval.models=[expert,BC,BCE-UI1,BC-pose-vel]"
@@ -92,8 +92,8 @@ def test_bad_study_input_before_any_work(override, match, mlflow_store):
 
 
 def test_report_shows_the_latest_study(smoke_study, tmp_path):
-    from pipeline import eval as evaluate
-    from pipeline import report
+    from pipeline.stages import eval as evaluate
+    from pipeline.stages import report
 
     out = tmp_path / "report.html"
     with tracking_uri(smoke_study["uri"]):  # the report needs an eval run: the cheapest one

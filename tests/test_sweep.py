@@ -3,9 +3,9 @@
 import mlflow
 import pytest
 
-from pipeline import sweep
 from pipeline.config import ConfigError
 from pipeline.errors import StageInputError
+from pipeline.stages import sweep
 from tests.conftest import tracking_uri
 
 

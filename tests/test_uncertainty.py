@@ -1,13 +1,13 @@
-"""`python -m pipeline.uncertainty` at smoke scale on the real smoke models and held-out sets."""
+"""The uncertainty stage at smoke scale on the real smoke models and held-out sets."""
 
 import math
 
 import mlflow
 import pytest
 
-from pipeline import uncertainty
 from pipeline.config import ConfigError
 from pipeline.errors import StageInputError
+from pipeline.stages import uncertainty
 from tests.conftest import tracking_uri
 
 METRICS = {

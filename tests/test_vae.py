@@ -5,11 +5,13 @@ import pytest
 import torch
 from torch.distributions import Normal, kl_divergence
 
-from pipeline import tracking, train_vae
+from pipeline import tracking
 from pipeline.config import ConfigError, load_config
 from pipeline.data.schema import content_hash
 from pipeline.errors import StageInputError
+from pipeline.models import store
 from pipeline.models.cmvae import CMVAE, gaussian_kl
+from pipeline.stages import train_vae
 from tests.conftest import dataset_inputs, tracking_uri
 
 
@@ -73,8 +75,8 @@ def test_training_run(smoke_models):
 def test_checkpoint_round_trip_weights_only(smoke_models):
     with tracking_uri(smoke_models["uri"]):
         cfg = load_config(smoke_models["overrides"])
-        model, run_id = train_vae.load_cmvae(cfg)
-        again, _ = train_vae.load_cmvae(cfg, run_id)
+        model, run_id = store.load_cmvae(cfg)
+        again, _ = store.load_cmvae(cfg, run_id)
     assert run_id == smoke_models["vae_run"]
     x = torch.rand(2, 3, 64, 64) * 2 - 1
     torch.testing.assert_close(model.encode(x), again.encode(x))

@@ -23,7 +23,7 @@ policy:
     on_fraction: 0.5     # fraction of time the noise is switched on
     burst_s: 1.0         # mean length of an on (or off) burst
 heldout:                 # labelled expert flights on noisy tracks (policy schema, same perturbation)
-  images: 4000           # per level; `pipeline.uncertainty` scores the policies on them
+  images: 4000           # per level; `pipeline.stages.uncertainty` scores the policies on them
   levels:                # the noisy levels of the evaluation
     - ${track.levels[1]}
     - ${track.levels[2]}

@@ -1,4 +1,4 @@
-# `python -m pipeline.fly`: fly a pilot on seeded tracks and report gates passed.
+# `python -m pipeline.stages.fly`: fly a pilot on seeded tracks and report gates passed.
 pilot: expert
 tracks: 3
 seed: 1000               # track k uses seed + k

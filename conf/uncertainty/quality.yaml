@@ -1,4 +1,4 @@
-# `python -m pipeline.uncertainty` (also run by `make eval`): how good is the predictive
+# `python -m pipeline.stages.uncertainty` (also run by `make eval`): how good is the predictive
 # uncertainty of the ensemble on labelled frames? Nominal = the policy set's validation split
 # (the episodes train-ensemble held out); noisy = the held-out sets of collect.heldout.
 propagations: [mc, unscented, mean]   # policy.propagation values compared

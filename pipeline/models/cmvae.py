@@ -12,6 +12,8 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from pipeline.choices import Decoder, GateHead, values
+
 
 def gaussian_kl(mu: torch.Tensor, logvar: torch.Tensor) -> torch.Tensor:
     """KL(N(mu, exp(logvar)) || N(0, I)) per element; sum or average over dimensions outside.
@@ -119,8 +121,8 @@ class ConstrainedGateHead(nn.Module):
         return torch.cat([head(z[:, k : k + 1]) for k, head in enumerate(self.heads)], dim=-1)
 
 
-DECODERS = {"reference": ReferenceDecoder, "light": LightDecoder}
-GATE_HEADS = ("unconstrained", "constrained")
+DECODERS = {Decoder.REFERENCE: ReferenceDecoder, Decoder.LIGHT: LightDecoder}
+GATE_HEADS = values(GateHead)
 
 
 class CMVAE(nn.Module):
@@ -129,7 +131,7 @@ class CMVAE(nn.Module):
         if latent_dim < 1:
             raise ValueError(f"vae.latent_dim must be at least 1, got {latent_dim}")
         if decoder not in DECODERS:
-            raise ValueError(f"unknown vae.decoder {decoder!r}; accepted: {sorted(DECODERS)}")
+            raise ValueError(f"unknown vae.decoder {decoder!r}; accepted: {list(values(Decoder))}")
         if gate_head not in GATE_HEADS:
             raise ValueError(f"unknown vae.gate_head {gate_head!r}; accepted: {list(GATE_HEADS)}")
         if gate_head == "constrained" and latent_dim < 4:

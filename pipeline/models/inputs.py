@@ -18,9 +18,10 @@ from collections.abc import Sequence
 
 import torch
 
+from pipeline.choices import PolicyInput, values
 from pipeline.data.normalisation import RangeNormaliser
 
-INPUTS = ("latent", "gate_pose", "velocity")
+INPUTS = values(PolicyInput)
 EXACT_LOGVAR = -60.0  # log-variance of an input known exactly: sigma = exp(-30) ~ 1e-13
 
 

@@ -14,10 +14,11 @@ import lightning as L
 import torch
 from torch.nn import functional as F
 
+from pipeline.choices import PolicyKind, values
 from pipeline.models.mixture import mixture_nll
 from pipeline.models.policies import PolicyEnsemble, bc_mlp, gaussian_nll
 
-POLICY_KINDS = ("bc", "ensemble")
+POLICY_KINDS = values(PolicyKind)
 
 
 def sample_latent(mu: torch.Tensor, logvar: torch.Tensor) -> torch.Tensor:

@@ -21,6 +21,7 @@ import torch
 from tensordict.nn import TensorDictModule
 from torch import nn
 
+from pipeline.choices import Action, Propagation, values
 from pipeline.data.dataset import images_to_tensor
 from pipeline.data.normalisation import RangeNormaliser
 from pipeline.models.cmvae import CMVAE
@@ -35,8 +36,8 @@ from pipeline.models.mixture import (
 from pipeline.models.policies import PolicyEnsemble
 
 STD_KEYS = ("pred_std_total", "pred_std_aleatoric", "pred_std_epistemic", "pred_std_input")
-PROPAGATIONS = ("mc", "unscented", "mean")
-ACTIONS = ("mean", "mode")
+PROPAGATIONS = values(Propagation)
+ACTIONS = values(Action)
 
 
 LATENT = ("latent",)

@@ -17,8 +17,13 @@ from omegaconf import DictConfig
 
 from pipeline import tracking
 from pipeline.errors import StageInputError
+from pipeline.models.cmvae import CMVAE
+from pipeline.models.inputs import inputs_tag
+from pipeline.models.policies import PolicyEnsemble, bc_mlp
 
 WEIGHTS_DIR = "model"
+CMVAE_WEIGHTS = "cmvae.pt"  # artifact name of a train-vae run
+POLICY_WEIGHTS = {"bc": "bc.pt", "ensemble": "ensemble.pt"}  # of a train-ensemble run, by kind
 
 
 def save_weights(payload: dict[str, Any], name: str) -> None:
@@ -73,3 +78,46 @@ def find_run(
             f"run `{make_target} SCALE={cfg.scale.name}`"
         )
     return run
+
+
+def load_cmvae(cfg: DictConfig, vae_run_id: str | None = None) -> tuple[CMVAE, str]:
+    """The trained CM-VAE of the latest finished train-vae run (or `vae_run_id`), in eval mode."""
+    run = find_run(cfg, "train-vae", vae_run_id, "make train-vae")
+    return cmvae_from_payload(load_weights(run.info.run_id, CMVAE_WEIGHTS)), run.info.run_id
+
+
+def cmvae_from_payload(payload: dict) -> CMVAE:
+    """The CM-VAE of a saved weights payload, in eval mode."""
+    vae = payload["vae"]
+    model = CMVAE(vae["latent_dim"], vae["decoder"], vae["gate_head"])
+    model.load_state_dict(payload["state_dict"])
+    return model.eval()
+
+
+def build_head(payload: dict) -> torch.nn.Module:
+    """The policy network of a saved payload (weights_only artifact), in eval mode."""
+    policy = payload["policy"]
+    if payload["kind"] == "bc":
+        net = bc_mlp(payload["latent_dim"], policy["hidden"], 4)
+    else:
+        net = PolicyEnsemble(
+            policy["members"], payload["latent_dim"], policy["hidden"], 4, policy["var_floor"]
+        )
+    net.load_state_dict(payload["state_dict"])
+    return net.eval()
+
+
+def load_policy_payload(
+    cfg: DictConfig, kind: str, inputs: tuple[str, ...], run_id: str | None = None, seed=None
+) -> tuple[str, dict]:
+    """(run id, weights payload) of an explicit run, or of the latest finished train-ensemble
+    run of this kind and inputs (and policy seed, when given)."""
+    tag = inputs_tag(inputs)
+    query = f"tags.policy = '{kind}' and tags.inputs = '{tag}'"
+    if seed is not None:
+        query += f" and params.`policy.seed` = '{seed}'"
+    target = "make train-ensemble" + (
+        "" if tag == "latent" else f" ARGS='policy.inputs=[{tag.replace('+', ',')}]'"
+    )
+    run = find_run(cfg, "train-ensemble", run_id, target, extra_filter=query)
+    return run.info.run_id, load_weights(run.info.run_id, POLICY_WEIGHTS[kind])

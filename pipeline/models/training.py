@@ -1,5 +1,6 @@
-"""What both Lightning trainings share: resuming an interrupted training, and making the resumed
-training equal an uninterrupted one.
+"""What both Lightning trainings share: one MLflow run per training with its checkpoints beside
+it (`training_run`), resuming an interrupted training, and making the resumed training equal an
+uninterrupted one.
 
 A rerun resumes from `last.ckpt` (if it loads) and continues the MLflow run it was logging to,
 whose id is kept beside the checkpoints. Lightning's checkpoint restores weights, optimiser and
@@ -13,13 +14,20 @@ from __future__ import annotations
 
 import os
 import shutil
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
+from typing import Any
 
 import lightning as L
 import mlflow
 import torch
+from lightning.pytorch.callbacks import ModelCheckpoint
+from lightning.pytorch.loggers import MLFlowLogger
 from mlflow.tracking import MlflowClient
+from omegaconf import DictConfig
 
+from pipeline import locking, tracking
 from pipeline.seeding import derive_seed
 
 
@@ -82,3 +90,85 @@ def archive_checkpoints(ckpt_dir: Path, best_path: str) -> None:
     if best_path:
         mlflow.log_artifact(best_path, "checkpoints")
     shutil.rmtree(ckpt_dir, ignore_errors=True)
+
+
+class TrainingRun:
+    """The open MLflow run of one training, its checkpoint folder and its resume point."""
+
+    def __init__(self, cfg: DictConfig, run: mlflow.ActiveRun, ckpt_dir: Path, resume: str | None):
+        self.cfg, self.run, self.ckpt_dir, self.resume = cfg, run, ckpt_dir, resume
+        self.best_path = ""
+
+    def fit(
+        self,
+        module: L.LightningModule,
+        monitor: str,
+        epochs: int,
+        seed: int,
+        precision: str = "32-true",
+        **data: Any,
+    ) -> tuple[L.LightningModule, dict[str, float]]:
+        """Train `module` (from the resume point, if any), logging to this run; returns the
+        module with the weights of its best epoch (lowest `monitor`, on the CPU) and the last
+        epoch's metrics. `data` goes to `Trainer.fit` (dataloaders or a datamodule)."""
+        logger = MLFlowLogger(
+            experiment_name=self.cfg.tracking.experiment,
+            tracking_uri=tracking.tracking_uri(self.cfg),
+            run_id=self.run.info.run_id,
+        )
+        best = ModelCheckpoint(
+            dirpath=self.ckpt_dir, filename="best", monitor=monitor, mode="min", save_last=True
+        )
+        trainer = L.Trainer(
+            max_epochs=epochs,
+            accelerator="auto",
+            devices=1,
+            precision=precision,
+            logger=logger,
+            callbacks=[best, EpochSeed(seed)],
+            log_every_n_steps=50,
+            enable_model_summary=False,
+            default_root_dir=str(self.ckpt_dir),
+        )
+        trainer.fit(module, ckpt_path=self.resume, **data)
+        self.best_path = best.best_model_path
+        fitted = module.cpu()
+        if self.best_path:
+            fitted = type(module).load_from_checkpoint(
+                self.best_path, map_location="cpu", weights_only=True
+            )
+        return fitted, {k: float(v) for k, v in trainer.callback_metrics.items()}
+
+
+@contextmanager
+def training_run(
+    cfg: DictConfig,
+    stage: str,
+    name: str,
+    run_name: str | None = None,
+    parent_run_id: str | None = None,
+    tags: dict[str, str] | None = None,
+) -> Iterator[TrainingRun]:
+    """The MLflow run of training `name` of `stage`, its checkpoint folder locked.
+
+    An interrupted training with the same `name` resumes from its last checkpoint into the run it
+    was logging to; a finished one leaves its best checkpoint in the run's artifacts."""
+    ckpt_dir = tracking.checkpoint_dir(cfg, name)
+    resume = resume_point(ckpt_dir, cfg.force)
+    tracking.setup(cfg)
+    with (
+        locking.exclusive(ckpt_dir.with_name(ckpt_dir.name + ".lock"), f"checkpoints {ckpt_dir}"),
+        tracking.stage_run(
+            cfg,
+            stage,
+            run_name=run_name,
+            parent_run_id=parent_run_id,
+            tags=tags,
+            run_id=interrupted_run(ckpt_dir) if resume else None,
+        ) as run,
+    ):
+        remember_run(ckpt_dir, run.info.run_id)
+        mlflow.set_tag("resumed_from", resume or "none")
+        session = TrainingRun(cfg, run, ckpt_dir, resume)
+        yield session
+        archive_checkpoints(ckpt_dir, session.best_path)

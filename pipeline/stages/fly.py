@@ -1,7 +1,7 @@
 """Fly a pilot on seeded tracks; one JSON line per track, then a summary line.
 
-Usage: python -m pipeline.fly fly.pilot=expert track.radius_noise=1.5 track.height_noise=2.5 \
-           fly.tracks=10 [fly.plot=flights.png]
+Usage: python -m pipeline.stages.fly fly.pilot=expert track.radius_noise=1.5 \
+           track.height_noise=2.5 fly.tracks=10 [fly.plot=flights.png]
 Track k uses seed fly.seed + k, so every pilot sees the same tracks.
 """
 
@@ -14,6 +14,7 @@ from pathlib import Path
 from omegaconf import DictConfig
 
 from pipeline import cli
+from pipeline.choices import Pilot
 from pipeline.config import ConfigError, as_dict, load_config
 from pipeline.seeding import derive_seed
 from pipeline.sim.env import DroneRacingEnv, expert_policy
@@ -21,14 +22,12 @@ from pipeline.sim.factory import check_world
 from pipeline.sim.plots import plot_flights
 from pipeline.sim.rollout import Flight, fly
 
-PILOTS: dict[str, Callable[[DictConfig], object]] = {"expert": lambda cfg: expert_policy()}
+PILOTS: dict[str, Callable[[DictConfig], object]] = {Pilot.EXPERT: lambda cfg: expert_policy()}
 
 
 def main(overrides: list[str]) -> list[Flight]:
     """Fly `pilot` (see PILOTS) on `fly.tracks` seeded tracks at the configured noise level."""
     cfg = load_config(overrides)
-    if cfg.fly.pilot not in PILOTS:
-        raise ConfigError(f"unknown pilot {cfg.fly.pilot!r}; accepted: {sorted(PILOTS)}")
     if cfg.fly.tracks < 1:
         raise ConfigError(f"fly.tracks must be at least 1, got {cfg.fly.tracks}")
     try:

@@ -1,6 +1,6 @@
 """`make train-vae`: the CM-VAE on datasets/<scale>/perception.h5, logged to MLflow.
 
-Usage: python -m pipeline.train_vae [scale=smoke] [vae.decoder=reference] [vae.epochs=20]
+Usage: python -m pipeline.stages.train_vae [scale=smoke] [vae.decoder=reference] [vae.epochs=20]
        [force=true]
 Running it again resumes an interrupted training from its last checkpoint, and reuses a
 finished run with the same config and data unless force=true.
@@ -17,11 +17,9 @@ import lightning as L
 import mlflow
 import numpy as np
 import torch
-from lightning.pytorch.callbacks import ModelCheckpoint
-from lightning.pytorch.loggers import MLFlowLogger
 from omegaconf import DictConfig, OmegaConf
 
-from pipeline import cli, locking, tracking
+from pipeline import cli, tracking
 from pipeline.config import (
     ConfigError,
     load_config,
@@ -41,11 +39,9 @@ from pipeline.data.schema import (
 )
 from pipeline.models import plots, training
 from pipeline.models.cmvae import CMVAE
-from pipeline.models.store import find_run, load_weights, save_weights
+from pipeline.models.store import CMVAE_WEIGHTS, save_weights
 from pipeline.models.vae_module import CMVAEModule, flight_frame_errors
 from pipeline.sim.geometry import GATE_POSE_FIELDS, gate_in_view
-
-WEIGHTS_NAME = "cmvae.pt"
 
 
 def auto_precision(requested: str) -> str:
@@ -101,8 +97,6 @@ def main(overrides: list[str]) -> str:
                 "(same config and data; force=true to retrain)"
             )
             return done.info.run_id
-    ckpt_dir = tracking.checkpoint_dir(cfg, f"train-vae-{key}")
-    resume = training.resume_point(ckpt_dir, cfg.force)
     collect_run = tracking.latest_finished_run(
         cfg, "collect", f"params.perception_content_hash = '{hashes['perception']}'"
     )
@@ -119,15 +113,7 @@ def main(overrides: list[str]) -> str:
     )
     module = CMVAEModule(vae, OmegaConf.to_container(cfg.normalisation.gate_pose))
     precision = auto_precision(vae["precision"])
-    tracking.setup(cfg)
-    with (
-        locking.exclusive(ckpt_dir.with_name(ckpt_dir.name + ".lock"), f"checkpoints {ckpt_dir}"),
-        tracking.stage_run(
-            cfg, "train-vae", run_id=training.interrupted_run(ckpt_dir) if resume else None
-        ) as run,
-    ):
-        training.remember_run(ckpt_dir, run.info.run_id)
-        mlflow.set_tag("resumed_from", resume or "none")
+    with training.training_run(cfg, "train-vae", f"train-vae-{key}") as session:
         mlflow.log_params(
             {
                 "run_key": key,
@@ -140,47 +126,22 @@ def main(overrides: list[str]) -> str:
         )
         for path, kind in sources:
             tracking.log_dataset(path, hashes[kind], "training")
-        logger = MLFlowLogger(
-            experiment_name=cfg.tracking.experiment,
-            tracking_uri=tracking.tracking_uri(cfg),
-            run_id=run.info.run_id,
+        best, final = session.fit(
+            module, "val_loss", vae["epochs"], vae["seed"], precision, datamodule=data
         )
-        best = ModelCheckpoint(
-            dirpath=ckpt_dir, filename="best", monitor="val_loss", mode="min", save_last=True
-        )
-        trainer = L.Trainer(
-            max_epochs=vae["epochs"],
-            accelerator="auto",
-            devices=1,
-            precision=precision,
-            logger=logger,
-            callbacks=[best, training.EpochSeed(vae["seed"])],
-            deterministic=False,
-            log_every_n_steps=50,
-            enable_model_summary=False,
-            default_root_dir=str(ckpt_dir),
-        )
-        trainer.fit(module, datamodule=data, ckpt_path=resume)
-        best_module = module.cpu()
-        if best.best_model_path:
-            best_module = CMVAEModule.load_from_checkpoint(
-                best.best_model_path, map_location="cpu", weights_only=True
-            )
         save_weights(
             {
                 "kind": "cmvae",
                 "vae": vae,
                 "gate_ranges": OmegaConf.to_container(cfg.normalisation.gate_pose),
-                "state_dict": best_module.model.state_dict(),
+                "state_dict": best.model.state_dict(),
             },
-            WEIGHTS_NAME,
+            CMVAE_WEIGHTS,
         )
-        log_figures(best_module.model.eval(), data, module.gate_norm)
-        log_flight_frame_errors(cfg, best_module.model, module.gate_norm)
-        training.archive_checkpoints(ckpt_dir, best.best_model_path)
-        final = {k: float(v) for k, v in trainer.callback_metrics.items()}
+        log_figures(best.model.eval(), data, module.gate_norm)
+        log_flight_frame_errors(cfg, best.model, module.gate_norm)
         print("train-vae:", json.dumps({k: round(v, 4) for k, v in sorted(final.items())}))
-        return run.info.run_id
+        return session.run.info.run_id
 
 
 @torch.no_grad()
@@ -248,20 +209,6 @@ def log_flight_frame_errors(cfg: DictConfig, model: CMVAE, gate_norm) -> None:
             f"train-vae: gate-pose MAE on {name} flight frames:",
             json.dumps({k: round(v, 3) for k, v in metrics.items()}),
         )
-
-
-def load_cmvae(cfg: DictConfig, vae_run_id: str | None = None) -> tuple[CMVAE, str]:
-    """The trained CM-VAE of the latest finished train-vae run (or `vae_run_id`), in eval mode."""
-    run = find_run(cfg, "train-vae", vae_run_id, "make train-vae")
-    return cmvae_from_payload(load_weights(run.info.run_id, WEIGHTS_NAME)), run.info.run_id
-
-
-def cmvae_from_payload(payload: dict) -> CMVAE:
-    """The CM-VAE of a saved weights payload, in eval mode."""
-    vae = payload["vae"]
-    model = CMVAE(vae["latent_dim"], vae["decoder"], vae["gate_head"])
-    model.load_state_dict(payload["state_dict"])
-    return model.eval()
 
 
 if __name__ == "__main__":

@@ -32,9 +32,7 @@ from pipeline.data.normalisation import RangeNormaliser
 from pipeline.errors import StageInputError
 from pipeline.models.inputs import inputs_tag, validate_inputs
 from pipeline.models.predictive import (
-    ACTIONS,
     LATENT,
-    PROPAGATIONS,
     STD_KEYS,
     ModelSpec,
     as_tensordict_policy,
@@ -44,7 +42,14 @@ from pipeline.models.predictive import (
     uncertainty_score,
 )
 from pipeline.models.quality import auroc
-from pipeline.models.store import find_run, load_weights
+from pipeline.models.store import (
+    CMVAE_WEIGHTS,
+    build_head,
+    cmvae_from_payload,
+    find_run,
+    load_policy_payload,
+    load_weights,
+)
 from pipeline.plotting import plt, save
 from pipeline.seeding import derive_seed
 from pipeline.sim.env import DroneRacingEnv, expert_policy
@@ -52,8 +57,6 @@ from pipeline.sim.factory import build_track, check_world
 from pipeline.sim.plots import plot_flights
 from pipeline.sim.rollout import fly
 from pipeline.sim.world import Ending
-from pipeline.train_ensemble import build_head, load_policy_payload
-from pipeline.train_vae import WEIGHTS_NAME, cmvae_from_payload
 
 EXPERT = "expert"
 
@@ -117,7 +120,7 @@ def load_trained(
     the latest finished run of its kind and inputs; a missing run names the make target.
     """
     vae_run = find_run(cfg, "train-vae", cfg.vae_run_id, "make train-vae")
-    encoder_payload = load_weights(vae_run.info.run_id, WEIGHTS_NAME)
+    encoder_payload = load_weights(vae_run.info.run_id, CMVAE_WEIGHTS)
     if run_ids is None:
         run_ids = [
             {("bc", LATENT): cfg.eval.bc_run_id, ("ensemble", LATENT): cfg.eval.ensemble_run_id}
@@ -548,12 +551,7 @@ def model_specs(cfg: DictConfig) -> dict[str, ModelSpec]:
 
 
 def validate(cfg: DictConfig) -> None:
-    if cfg.policy.propagation not in PROPAGATIONS:
-        raise ConfigError(
-            f"unknown policy.propagation {cfg.policy.propagation!r}; accepted: {list(PROPAGATIONS)}"
-        )
-    if cfg.policy.action not in ACTIONS:
-        raise ConfigError(f"unknown policy.action {cfg.policy.action!r}; accepted: {list(ACTIONS)}")
+    """Eval's cross-field and range checks (choices are checked when the config loads)."""
     if cfg.eval.samples < 1:
         raise ConfigError(f"eval.samples must be at least 1, got {cfg.eval.samples}")
     if not 1 <= cfg.eval.members <= cfg.policy.members:
@@ -604,6 +602,11 @@ class Protocol:
     tracks: int
     trials: int
     seed: int
+
+    @classmethod
+    def of_eval(cls, cfg: DictConfig) -> Protocol:
+        """The authors' protocol, make eval's: eval.tracks x eval.trials from eval.seed."""
+        return cls(cfg.eval.tracks, cfg.eval.trials, cfg.eval.seed)
 
 
 def evaluate(

@@ -1,4 +1,5 @@
-"""`python -m pipeline.uncertainty` (part of `make eval`): is the predictive uncertainty any good?
+"""`make eval`, second half (`python -m pipeline.stages.uncertainty`): is the predictive
+uncertainty any good?
 
 The ensemble's predictive mixture (N latent points x M members, as in closed loop) is scored
 on labelled frames: the policy set's validation episodes ("nominal") and the expert's
@@ -9,7 +10,7 @@ in physical units. Out-of-distribution detection: AUROC of the total, epistemic 
 input-induced std (mean over components, normalised units) separating nominal frames from
 each noisy level's.
 
-Usage: python -m pipeline.uncertainty [scale=smoke] [uncertainty.propagations=[mc,unscented]]
+Usage: python -m pipeline.stages.uncertainty [scale=smoke] [uncertainty.propagations=[mc,unscented]]
 """
 
 from __future__ import annotations
@@ -23,8 +24,9 @@ import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf
 
-from pipeline import cli, evaluation, tracking
+from pipeline import cli, closed_loop, tracking
 from pipeline.config import ConfigError, load_config, project_path
+from pipeline.data.episodes import episode_split
 from pipeline.data.normalisation import RangeNormaliser
 from pipeline.data.schema import content_hash, heldout_name, open_dataset, require_dataset
 from pipeline.models import plots
@@ -37,7 +39,6 @@ from pipeline.models.mixture import (
 )
 from pipeline.models.predictive import (
     LATENT,
-    PROPAGATIONS,
     ModelSpec,
     PredictivePolicy,
     policy_for,
@@ -50,9 +51,8 @@ from pipeline.models.quality import (
     reliability_curve,
     roc_curve,
 )
+from pipeline.models.store import build_head, cmvae_from_payload
 from pipeline.sim.geometry import COMMAND_FIELDS
-from pipeline.train_ensemble import build_head, episode_split
-from pipeline.train_vae import cmvae_from_payload
 
 NOMINAL = "nominal"
 OOD_SCORES = ("total", "epistemic", "input")
@@ -82,12 +82,6 @@ class Prediction:
 def validate(cfg: DictConfig) -> dict[str, Path]:
     """Check the settings and the labelled inputs before anything is loaded."""
     spec = cfg.uncertainty
-    unknown = [p for p in spec.propagations if p not in PROPAGATIONS]
-    if unknown or not spec.propagations:
-        raise ConfigError(
-            f"uncertainty.propagations {unknown or '[]'} not accepted; "
-            f"choose from {list(PROPAGATIONS)}"
-        )
     for key in ("samples", "batch"):
         if spec[key] < 1:
             raise ConfigError(f"uncertainty.{key} must be at least 1, got {spec[key]}")
@@ -188,7 +182,7 @@ def main(overrides: list[str], parent_run_id: str | None = None) -> UncertaintyR
     paths = validate(cfg)
     spec = cfg.uncertainty
     model = ModelSpec("BCE", "ensemble", spec.samples, spec.members)
-    encoder_payload, heads, lineage = evaluation.load_trained(cfg, {"BCE": model})
+    encoder_payload, heads, lineage = closed_loop.load_trained(cfg, {"BCE": model})
     sets = load_labelled(cfg, paths)
     commands = RangeNormaliser.from_cfg(cfg.normalisation.commands)
     encoder = cmvae_from_payload(encoder_payload)
@@ -274,7 +268,7 @@ def write_tables(results: dict[tuple[str, str], dict], directory: Path) -> str:
         }
         for (propagation, name), metrics in results.items()
     ]
-    return evaluation.write_table(rows, directory, "uncertainty")[2]
+    return closed_loop.write_table(rows, directory, "uncertainty")[2]
 
 
 if __name__ == "__main__":

@@ -7,7 +7,7 @@ key (samples, members, propagation, action rule, ...), the latest uncertainty ru
 table. Figures are embedded as base64 PNG, so the file can be mailed or archived alone.
 The page goes to report.path and is logged as an artifact of a `stage=report` run.
 
-Usage: python -m pipeline.report [scale=smoke]
+Usage: python -m pipeline.stages.report [scale=smoke]
 """
 
 from __future__ import annotations
@@ -255,7 +255,9 @@ def section_sweeps(page: Page, cfg: DictConfig) -> None:
 
 def section_uncertainty(page: Page, cfg: DictConfig) -> None:
     page.heading("Quality of the predictive uncertainty (labelled frames)")
-    missing = "Not run at this scale yet: python -m pipeline.uncertainty (part of make eval)."
+    missing = (
+        "Not run at this scale yet: python -m pipeline.stages.uncertainty (part of make eval)."
+    )
     run = latest_or_note(page, cfg, "uncertainty", missing)
     if run is None:
         return

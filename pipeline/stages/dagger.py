@@ -1,6 +1,6 @@
 """`make dagger`: rounds of on-policy data, labelled by the expert, and retraining.
 
-Usage: python -m pipeline.dagger [scale=smoke] [dagger.rounds=2] [dagger.episodes=12]
+Usage: python -m pipeline.stages.dagger [scale=smoke] [dagger.rounds=2] [dagger.episodes=12]
 Round r flies dagger.pilots with the policies of round r (round 0: make train-ensemble's) on
 fresh tracks of the training distribution, labels every visited state with the expert's
 command, writes datasets/<scale>/dagger.h5 (all rounds so far, policy schema, atomic) and
@@ -18,9 +18,11 @@ import mlflow
 import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
-from pipeline import cli, evaluation, locking, tracking, train_ensemble
+from pipeline import cli, closed_loop, locking, tracking
 from pipeline.config import ConfigError, as_dict, load_config, project_path
 from pipeline.data.schema import DatasetWriter, content_hash, open_dataset
+from pipeline.models import policy_training
+from pipeline.models.policy_training import train_policies
 from pipeline.models.predictive import LATENT
 from pipeline.seeding import derive_seed
 from pipeline.sim.track import validate_noise
@@ -41,8 +43,12 @@ def validate(cfg: DictConfig) -> None:
         if spec[key] is None or spec[key] < 1:
             raise ConfigError(f"dagger.{key} must be at least 1, got {spec[key]}")
     pilots = list(spec.pilots)
-    specs = evaluation.model_specs(load_config([f"eval.models=[{','.join(pilots)}]"]))
-    if not pilots or evaluation.EXPERT in pilots or any(s.inputs != LATENT for s in specs.values()):
+    specs = closed_loop.model_specs(load_config([f"eval.models=[{','.join(pilots)}]"]))
+    if (
+        not pilots
+        or closed_loop.EXPERT in pilots
+        or any(s.inputs != LATENT for s in specs.values())
+    ):
         raise ConfigError(
             "dagger.pilots must name learned models on the latent (e.g. [BC, BCE-UI5]), "
             f"got {pilots}"
@@ -53,13 +59,13 @@ def validate(cfg: DictConfig) -> None:
         raise ConfigError(f"dagger: {error}") from None
 
 
-def round_jobs(cfg: DictConfig, round_index: int) -> list[evaluation.Job]:
+def round_jobs(cfg: DictConfig, round_index: int) -> list[closed_loop.Job]:
     spec = cfg.dagger
     jobs = []
     for p, pilot in enumerate(spec.pilots):
         for k in range(spec.episodes):
             jobs.append(
-                evaluation.Job(
+                closed_loop.Job(
                     pilot,
                     0,
                     0,
@@ -78,12 +84,12 @@ def round_jobs(cfg: DictConfig, round_index: int) -> list[evaluation.Job]:
 def fly_round(cfg, overrides, round_index, run_ids) -> tuple[list[dict], dict[str, float]]:
     """The pilots' flights of one round, with their visited frames."""
     pilots = load_config([*overrides, f"eval.models=[{','.join(cfg.dagger.pilots)}]"])
-    specs = evaluation.model_specs(pilots)
-    encoder, heads, _ = evaluation.load_trained(cfg, specs, [run_ids])
+    specs = closed_loop.model_specs(pilots)
+    encoder, heads, _ = closed_loop.load_trained(cfg, specs, [run_ids])
     plain = copy.deepcopy(as_dict(cfg))
     plain["track"]["laps"] = cfg.dagger.laps
     jobs = round_jobs(cfg, round_index)
-    results = list(evaluation.run_jobs(plain, jobs, cfg.eval.workers, encoder, heads, specs))
+    results = list(closed_loop.run_jobs(plain, jobs, cfg.eval.workers, encoder, heads, specs))
     metrics = {}
     for pilot in cfg.dagger.pilots:
         gates = [r["flight"].gates_passed for r in results if r["job"].model == pilot]
@@ -124,14 +130,14 @@ def main(overrides: list[str]) -> dict[str, str]:
     """Every DAgger round; returns the final {kind: train-ensemble run id}."""
     cfg = load_config(overrides)
     validate(cfg)
-    train_ensemble.validate(cfg)
+    policy_training.validate(cfg)
     lock = aggregate_path(cfg).parent / ".lock"
     with (
         locking.exclusive(lock, f"{lock.parent} (a collect or dagger of this scale)"),
         tracking.stage_run(cfg, "dagger") as run,
     ):
         parent = run.info.run_id
-        ids = train_ensemble.main([*overrides, BASE], parent_run_id=parent)
+        ids = train_policies(load_config([*overrides, BASE]), parent)
         mlflow.log_params({f"round0_{kind}_run_id": rid for kind, rid in ids.items()})
         for round_index in range(cfg.dagger.rounds):
             run_ids = {(kind, LATENT): rid for kind, rid in ids.items()}
@@ -139,7 +145,7 @@ def main(overrides: list[str]) -> dict[str, str]:
             metrics.update(write_aggregate(cfg, results, round_index))
             mlflow.log_metrics(metrics)
             print(f"dagger round {round_index}:", metrics, flush=True)
-            ids = train_ensemble.main([*overrides, AGGREGATE], parent_run_id=parent)
+            ids = train_policies(load_config([*overrides, AGGREGATE]), parent)
             mlflow.log_params(
                 {f"round{round_index + 1}_{kind}_run_id": rid for kind, rid in ids.items()}
             )

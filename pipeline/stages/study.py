@@ -1,6 +1,6 @@
 """`make study`: every model trained with several seeds, flown on many seeded tracks.
 
-Usage: python -m pipeline.study [scale=smoke] [study.seeds=[0,1,2]] [study.tracks=20]
+Usage: python -m pipeline.stages.study [scale=smoke] [study.seeds=[0,1,2]] [study.tracks=20]
        [study.datasets=[policy,dagger]] [eval.models=[BC,BCE-UI5]] [eval.levels=[[1,2]]]
 For each policy seed s it trains (or reuses) the train-ensemble runs with policy.seed=s on
 study.datasets (by default the expert flights and make dagger's on-policy frames), then
@@ -13,9 +13,10 @@ from __future__ import annotations
 
 from omegaconf import DictConfig, OmegaConf
 
-from pipeline import cli, train_ensemble
+from pipeline import cli
+from pipeline.closed_loop import EvalResult, Protocol, evaluate, model_specs, validate
 from pipeline.config import ConfigError, load_config
-from pipeline.evaluation import EvalResult, Protocol, evaluate, model_specs, validate
+from pipeline.models.policy_training import train_policies
 
 
 def validate_study(cfg: DictConfig) -> list[int]:
@@ -59,7 +60,7 @@ def main(overrides: list[str]) -> EvalResult:
         ids = {}
         for inputs, kinds in sorted(heads.items()):
             print(f"study: policy seed {seed}, inputs {list(inputs)}, {sorted(kinds)}", flush=True)
-            trained = train_ensemble.main(
+            training = load_config(
                 [
                     *overrides,
                     datasets,
@@ -68,6 +69,7 @@ def main(overrides: list[str]) -> EvalResult:
                     f"policy.kinds=[{','.join(sorted(kinds))}]",
                 ]
             )
+            trained = train_policies(training)
             ids.update({(kind, inputs): run_id for kind, run_id in trained.items()})
         run_ids.append(ids)
     protocol = Protocol(cfg.study.tracks, cfg.study.trials, cfg.study.seed)

@@ -2,9 +2,10 @@
 
 perception.h5 (images around gates, for the CM-VAE), policy.h5 (perturbed expert flights, for
 the policies) and one labelled held-out set per noise level of collect.heldout.levels
-(heldout-<rn>-<hn>.h5, policy schema, for `pipeline.uncertainty`).
+(heldout-<rn>-<hn>.h5, policy schema, for `pipeline.stages.uncertainty`).
 
-Usage: python -m pipeline.collect [scale=smoke] [collect.seed=3] [collect.workers=2] [force=true]
+Usage: python -m pipeline.stages.collect [scale=smoke] [collect.seed=3] [collect.workers=2]
+       [force=true]
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ from tqdm import tqdm
 
 from pipeline import cli, locking, tracking
 from pipeline.config import ConfigError, as_dict, ensure_writable_dir, load_config, project_path
-from pipeline.data import collect as units
+from pipeline.data import units
 from pipeline.data.plots import image_grid
 from pipeline.data.schema import (
     DatasetError,
