@@ -70,9 +70,10 @@ test: setup ## run the test suite (real pybullet, PyFlyt, HDF5 and MLflow; smoke
 bench: setup ## benchmarks, logged to MLflow with stage=bench
 	$(PY) -m benchmarks.run scale=$(SCALE) $(ARGS)
 
-lint: setup ## ruff: lint rules and formatting
+lint: setup ## ruff (lint rules, formatting) and mypy (types of pipeline/, settings in pyproject.toml)
 	$(PY) -m ruff check pipeline tests benchmarks
 	$(PY) -m ruff format --check pipeline tests benchmarks
+	$(PY) -m mypy
 
 test-fast: setup ## the test suite without the fault-injection tests (pytest -m "not faults")
 	$(PY) -m pytest -q -m "not faults" $(PYTEST_ARGS)

@@ -23,11 +23,11 @@ from typing import Any
 import mlflow
 import numpy as np
 import torch
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 from tqdm import tqdm
 
 from pipeline import stats, tracking
-from pipeline.config import ConfigError, as_dict
+from pipeline.config import ConfigError, as_dict, to_python
 from pipeline.data.normalisation import RangeNormaliser
 from pipeline.errors import StageInputError
 from pipeline.models.inputs import inputs_tag, validate_inputs
@@ -255,7 +255,8 @@ def failure_aurocs(rows: list[dict], window_s: float) -> dict[str, float]:
     Empty when there is no failure or no step outside the windows; a score that is constant
     (the deterministic BC head) gets no entry.
     """
-    positives, scores = [], {key: [] for key in STD_KEYS}
+    positives: list[np.ndarray] = []
+    scores: dict[str, list[np.ndarray]] = {key: [] for key in STD_KEYS}
     for r in rows:
         series = r["series"]
         if series is None:
@@ -564,7 +565,7 @@ def validate(cfg: DictConfig) -> None:
             f"eval.failure_window_s must be positive, got {cfg.eval.failure_window_s}"
         )
     names = [EXPERT, *paper_models(1), *ladder_models(1), "BCE"]
-    for pair in OmegaConf.to_container(cfg.eval.comparisons):
+    for pair in to_python(cfg.eval.comparisons):
         if not (isinstance(pair, list) and len(pair) == 2 and set(pair) <= set(names)):
             raise ConfigError(
                 f"eval.comparisons holds [model, model] pairs of {names}, got {pair!r}"
@@ -572,7 +573,7 @@ def validate(cfg: DictConfig) -> None:
     for key in ("tracks", "trials", "workers"):
         if cfg.eval[key] < 1:
             raise ConfigError(f"eval.{key} must be at least 1, got {cfg.eval[key]}")
-    levels = OmegaConf.to_container(cfg.eval.levels)
+    levels = to_python(cfg.eval.levels)
     if not levels:
         raise ConfigError("eval.levels is empty; give [[radius_noise, height_noise], ...]")
     for level in levels:
@@ -623,12 +624,14 @@ def evaluate(
     """
     specs = model_specs(cfg)
     plain = as_dict(cfg)
-    encoder_payload, heads, lineage = None, {}, {}
+    encoder_payload: dict | None = None
+    heads: dict[tuple[str, tuple[str, ...], int], dict] = {}
+    lineage: dict[str, str] = {}
     if specs:
         encoder_payload, heads, lineage = load_trained(cfg, specs, run_ids)
     seeds = 1 + max((index for *_, index in heads), default=0)
     models = list(cfg.eval.models)
-    levels = [tuple(level) for level in OmegaConf.to_container(cfg.eval.levels)]
+    levels = [tuple(level) for level in to_python(cfg.eval.levels)]
     jobs = make_jobs(models, levels, protocol.tracks, protocol.trials, protocol.seed, seeds)
     with tracking.stage_run(cfg, stage, parent_run_id=parent_run_id) as parent:
         mlflow.log_params({**lineage, "policy_seeds": seeds, "flights_total": len(jobs)})
@@ -643,12 +646,10 @@ def evaluate(
         mlflow.log_metrics({f"{stage}_seconds": seconds, "flights_per_s": len(jobs) / seconds})
         summary = summarise(results, cfg.eval.failure_window_s)
         log_children(cfg, stage, parent.info.run_id, summary, models, levels, specs)
-        rows, numeric = table_rows(
-            summary, models, levels, OmegaConf.to_container(cfg.eval.paper_table)
-        )
+        rows, numeric = table_rows(summary, models, levels, to_python(cfg.eval.paper_table))
         differences = comparisons(summary, models, levels, cfg.eval.comparisons)
-        with tempfile.TemporaryDirectory() as tmp:
-            tmp = Path(tmp)
+        with tempfile.TemporaryDirectory() as scratch:
+            tmp = Path(scratch)
             markdown = write_table(rows, tmp, csv_rows=numeric)[2]
             write_csv(flight_rows(results), tmp / "flights.csv")
             if differences:

@@ -7,6 +7,7 @@ real config. Errors in the overrides become one-line `ConfigError`s before any w
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 from hydra import compose, initialize_config_dir
 from hydra.errors import HydraException
@@ -203,6 +204,12 @@ def require_fraction(value: float, name: str) -> None:
         raise ConfigError(f"{name} must be in (0, 1), got {value}")
 
 
-def as_dict(cfg: DictConfig) -> dict:
+def as_dict(cfg: DictConfig) -> dict[str, Any]:
     """Plain, picklable copy of the resolved config (for worker processes)."""
-    return OmegaConf.to_container(cfg, resolve=True)
+    return to_python(cfg)
+
+
+def to_python(node: Any) -> Any:
+    """A config section as plain dicts, lists and scalars: how code that indexes settings or
+    hashes them reads the config (its schema was checked when it loaded)."""
+    return OmegaConf.to_container(node, resolve=True)

@@ -11,8 +11,10 @@ from __future__ import annotations
 
 import contextlib
 import os
+import shlex
 import socket
 import subprocess
+import sys
 import warnings
 from collections.abc import Iterator, Mapping
 from pathlib import Path
@@ -26,10 +28,11 @@ from mlflow.tracking import MlflowClient
 from omegaconf import DictConfig, OmegaConf
 
 from pipeline import interrupts
-from pipeline.config import PROJECT_ROOT
+from pipeline.config import PROJECT_ROOT, to_python
 from pipeline.errors import StageInputError
 
 MAX_PARAMS_PER_BATCH = 100
+MAX_TAG_CHARS = 8000  # MLflow's limit on a tag value
 
 
 def tracking_uri(cfg: DictConfig) -> str:
@@ -85,6 +88,10 @@ def setup(cfg: DictConfig) -> str:
         with contextlib.suppress(mlflow.exceptions.MlflowException):  # lost a creation race
             mlflow.create_experiment(name, artifact_location=artifact_root(uri))
         experiment = mlflow.get_experiment_by_name(name)
+    if experiment is None:
+        raise StageInputError(
+            f"the MLflow store {uri} has no experiment {name!r} and cannot create it"
+        )
     mlflow.set_experiment(experiment_id=experiment.experiment_id)
     return experiment.experiment_id
 
@@ -122,8 +129,17 @@ def git_commit() -> str:
     return head + ("-dirty" if dirty else "")
 
 
+def command_line() -> str:
+    """How this process was started, e.g. `python -m pipeline.stages.eval scale=smoke`."""
+    spec = getattr(sys.modules.get("__main__"), "__spec__", None)
+    head = ["python", "-m", spec.name] if spec is not None else [Path(sys.argv[0]).name]
+    return shlex.join([*head, *sys.argv[1:]])
+
+
 def log_config(cfg: DictConfig) -> None:
-    params = flatten(OmegaConf.to_container(cfg, resolve=True))
+    """The resolved config once: as searchable params (dotted keys) and as `config.yaml`."""
+    mlflow.log_text(OmegaConf.to_yaml(cfg, resolve=True), "config.yaml")
+    params = flatten(to_python(cfg))
     items = sorted(params.items())
     for start in range(0, len(items), MAX_PARAMS_PER_BATCH):
         mlflow.log_params(dict(items[start : start + MAX_PARAMS_PER_BATCH]))
@@ -149,6 +165,7 @@ def stage_run(
         "git_commit": git_commit(),
         "host": socket.gethostname(),
         "pid": str(os.getpid()),
+        "command": command_line()[:MAX_TAG_CHARS],
     }
     all_tags.update(tags or {})
     opened = None
@@ -213,7 +230,8 @@ def log_dataset(path: Path, digest: str, context: str) -> None:
     with warnings.catch_warnings():  # two registered local sources both claim file:// URIs
         warnings.simplefilter("ignore", UserWarning)
         source = resolve_dataset_source(Path(path).resolve().as_uri())
-    dataset = MetaDataset(source, name=Path(path).stem, digest=digest[:DIGEST_CHARS])
+    # MetaDataset's `profile` is abstract in its type stubs only; MLflow instantiates it itself.
+    dataset = MetaDataset(source, name=Path(path).stem, digest=digest[:DIGEST_CHARS])  # type: ignore[abstract]
     mlflow.log_input(dataset, context=context)
 
 

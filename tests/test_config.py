@@ -1,5 +1,6 @@
 import mlflow
 import pytest
+from omegaconf import OmegaConf
 
 from pipeline import tracking
 from pipeline.config import ConfigError, load_config
@@ -70,4 +71,8 @@ def test_stage_run_tags_params_and_failure(mlflow_store):
     assert run.data.tags["stage"] == "collect" and run.data.tags["scale"] == "smoke"
     assert run.data.tags["git_commit"]
     assert run.data.params["track.radius"] == "8.0"
+    assert not any("/" in key for key in run.data.params)  # one parameter set, dotted keys
+    assert run.data.tags["command"].split()[0] in ("pytest", "python")  # how it was started
+    logged = mlflow.artifacts.load_text(f"runs:/{run.info.run_id}/config.yaml")
+    assert OmegaConf.create(logged) == cfg
     assert tracking.latest_finished_run(cfg, "collect") is None

@@ -59,6 +59,7 @@ def test_training_run(smoke_models):
     assert run.data.metrics["posterior_sigma_mean"] > 0.0
     assert run.data.params["lineage.collect_run_id"] != "none"
     assert len(run.data.params["lineage.dataset_hash"]) == 64
+    assert not any("/" in key for key in run.data.params)  # Lightning logs no second set
     # vae.flight_frames: the perception set and the expert flights both feed the CM-VAE
     assert run.data.params["lineage.policy_hash"] == content_hash(smoke_models["paths"]["policy"])
     assert 0.0 < run.data.metrics["heldout-1-2_in_view_fraction"] <= 1.0

@@ -91,6 +91,7 @@ class InMemoryDataModule(L.LightningDataModule):
             self.train_idx, self.val_idx = split_indices(count, self.val_fraction, self.seed)
 
     def _subset(self, indices: np.ndarray) -> TensorDataset:
+        assert self.data is not None, "setup() reads the data first"
         index = torch.from_numpy(indices)
         return TensorDataset(*(self.data[name][index] for name in self.columns))
 

@@ -13,7 +13,7 @@ from torch.utils.data import Dataset
 from pipeline.data.schema import COLUMNS, DatasetError, open_dataset
 
 
-def images_to_tensor(images: np.ndarray) -> torch.Tensor:
+def images_to_tensor(images: np.ndarray | torch.Tensor) -> torch.Tensor:
     """uint8 (..., H, W, 3) -> float32 (..., 3, H, W) in [-1, 1], as the encoder expects."""
     tensor = torch.as_tensor(images).movedim(-1, -3).float()
     return tensor.div_(127.5).sub_(1.0)

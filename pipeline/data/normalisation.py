@@ -10,7 +10,7 @@ import torch
 class RangeNormaliser:
     """x in [low, high] <-> 2 (x - low) / (high - low) - 1, per component."""
 
-    def __init__(self, low: Sequence[float], high: Sequence[float]):
+    def __init__(self, low: Sequence[float] | torch.Tensor, high: Sequence[float] | torch.Tensor):
         self.low = torch.as_tensor(low, dtype=torch.float32)
         self.high = torch.as_tensor(high, dtype=torch.float32)
         if self.low.shape != self.high.shape or bool((self.high <= self.low).any()):

@@ -56,7 +56,7 @@ def config_hash(config_yaml: str) -> str:
     return hashlib.sha256(config_yaml.encode()).hexdigest()[:16]
 
 
-def _column_shape(kind: str, name: str, image_size: tuple[int, int]) -> tuple[int, ...]:
+def _column_shape(kind: str, name: str, image_size: tuple[int, ...]) -> tuple[int, ...]:
     if name == "images":
         return (*image_size, 3)
     return COLUMNS[kind][name][1]

@@ -87,7 +87,8 @@ def perception_shard(index: int) -> dict[str, np.ndarray]:
     world.park_vehicle()
     fov = math.radians(cfg["sim"]["camera"]["fov_deg"])
     count = min(spec["shard_size"], spec["images"] - index * spec["shard_size"])
-    images, poses = [], []
+    images: list[np.ndarray] = []
+    poses: list[np.ndarray] = []
     while len(images) < count:
         gate = track.gates[int(rng.integers(len(track.gates)))]
         sample = sample_perception_pose(rng, gate, spec, fov)

@@ -138,7 +138,7 @@ class CMVAE(nn.Module):
             raise ValueError("the constrained gate head needs vae.latent_dim >= 4")
         self.latent_dim = latent_dim
         self.encoder = DronetEncoder(latent_dim)
-        self.decoder = DECODERS[decoder](latent_dim)
+        self.decoder = DECODERS[Decoder(decoder)](latent_dim)
         self.gate = (
             nn.Linear(latent_dim, 4) if gate_head == "unconstrained" else ConstrainedGateHead()
         )

@@ -69,12 +69,15 @@ def policy_inputs(
     means, logvars = [], []
     for name in validate_inputs(inputs):
         if name == "latent":
+            assert mu is not None and logvar is not None, "the latent input needs mu and logvar"
             means.append(mu)
             logvars.append(logvar)
             continue
         if name == "gate_pose":
+            assert gate_pose is not None, "the gate_pose input needs the gate pose"
             value = gate_norm.normalise(gate_pose.float())
         else:
+            assert state is not None, "the velocity input needs the vehicle state"
             velocity = RangeNormaliser(command_norm.low[:3], command_norm.high[:3])
             value = velocity.normalise(heading_velocity(state.float()))
         means.append(value)

@@ -12,6 +12,7 @@ from typing import Any
 
 import lightning as L
 import torch
+from torch import nn
 from torch.nn import functional as F
 
 from pipeline.choices import PolicyKind, values
@@ -32,8 +33,9 @@ class PolicyModule(L.LightningModule):
         super().__init__()
         if kind not in POLICY_KINDS:
             raise ValueError(f"unknown policy kind {kind!r}; accepted: {POLICY_KINDS}")
-        self.save_hyperparameters()
+        self.save_hyperparameters(logger=False)  # in the checkpoint; the run has the config
         self.kind, self.lr, self.bootstrap = kind, policy["lr"], policy["bootstrap"]
+        self.net: nn.Module
         if kind == "bc":
             self.net = bc_mlp(latent_dim, policy["hidden"], outputs)
         else:

@@ -11,11 +11,11 @@ import lightning as L
 import mlflow
 import numpy as np
 import torch
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 from torch.utils.data import DataLoader, TensorDataset
 
 from pipeline import tracking
-from pipeline.config import ConfigError, project_path, require_fraction, require_positive
+from pipeline.config import ConfigError, project_path, require_fraction, require_positive, to_python
 from pipeline.data.datamodule import EpochSampler, own_generator
 from pipeline.data.dataset import images_to_tensor
 from pipeline.data.episodes import episode_split, read_policy_files
@@ -73,7 +73,7 @@ def train_policies(cfg: DictConfig, parent_run_id: str | None = None) -> dict[st
     encoder.requires_grad_(False)
     hashes = [content_hash(path) for path in paths]
     data_hash = combined_hash(hashes)
-    policy = OmegaConf.to_container(cfg.policy)
+    policy = to_python(cfg.policy)
     latent = "latent" in policy["inputs"]
     names = ("commands", "gate_pose", "state", *(("images",) if latent else ()))
     columns, episodes = read_policy_files(paths, names)
@@ -96,7 +96,7 @@ def train_policies(cfg: DictConfig, parent_run_id: str | None = None) -> dict[st
                     "policy": {k: v for k, v in policy.items() if k != "kinds"},
                     "vae": vae_run_id,
                     "data": data_hash,
-                    "normalisation": OmegaConf.to_container(cfg.normalisation),
+                    "normalisation": to_python(cfg.normalisation),
                 },
                 sort_keys=True,
             )

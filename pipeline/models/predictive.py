@@ -133,9 +133,11 @@ class PredictivePolicy(nn.Module):
             x = images_to_tensor(pixels.movedim(-3, -1) if pixels.dtype == torch.uint8 else pixels)
             mu, logvar = self.encoder.encode(x)
         if self.inputs != LATENT:
+            assert self.gate_ranges is not None, "policy inputs beyond the latent need gate_ranges"
             mu, logvar = policy_inputs(
                 self.inputs, mu, logvar, gate_pose, state, self.gate_ranges, self.commands
             )
+        assert mu is not None and logvar is not None
         z, wm, wc = self.latent_points(mu, logvar)
         n, b, d = z.shape
         if isinstance(self.head, PolicyEnsemble):

@@ -71,13 +71,13 @@ def find_run(
         if run.data.tags.get("stage") != stage or run.info.status != "FINISHED":
             raise StageInputError(f"run {run_id} is not a finished {stage} run")
         return run
-    run = tracking.latest_finished_run(cfg, stage, extra_filter)
-    if run is None:
+    latest = tracking.latest_finished_run(cfg, stage, extra_filter)
+    if latest is None:
         raise StageInputError(
             f"no finished {stage} run at scale {cfg.scale.name!r}; "
             f"run `{make_target} SCALE={cfg.scale.name}`"
         )
-    return run
+    return latest
 
 
 def load_cmvae(cfg: DictConfig, vae_run_id: str | None = None) -> tuple[CMVAE, str]:
@@ -97,6 +97,7 @@ def cmvae_from_payload(payload: dict) -> CMVAE:
 def build_head(payload: dict) -> torch.nn.Module:
     """The policy network of a saved payload (weights_only artifact), in eval mode."""
     policy = payload["policy"]
+    net: torch.nn.Module
     if payload["kind"] == "bc":
         net = bc_mlp(payload["latent_dim"], policy["hidden"], 4)
     else:

@@ -17,7 +17,7 @@ import shutil
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import lightning as L
 import mlflow
@@ -92,6 +92,9 @@ def archive_checkpoints(ckpt_dir: Path, best_path: str) -> None:
     shutil.rmtree(ckpt_dir, ignore_errors=True)
 
 
+Module = TypeVar("Module", bound=L.LightningModule)
+
+
 class TrainingRun:
     """The open MLflow run of one training, its checkpoint folder and its resume point."""
 
@@ -101,13 +104,13 @@ class TrainingRun:
 
     def fit(
         self,
-        module: L.LightningModule,
+        module: Module,
         monitor: str,
         epochs: int,
         seed: int,
-        precision: str = "32-true",
+        precision: Any = "32-true",  # a Lightning precision name (choices.Precision)
         **data: Any,
-    ) -> tuple[L.LightningModule, dict[str, float]]:
+    ) -> tuple[Module, dict[str, float]]:
         """Train `module` (from the resume point, if any), logging to this run; returns the
         module with the weights of its best epoch (lowest `monitor`, on the CPU) and the last
         epoch's metrics. `data` goes to `Trainer.fit` (dataloaders or a datamodule)."""

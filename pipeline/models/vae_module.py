@@ -48,7 +48,7 @@ class CMVAEModule(L.LightningModule):
 
     def __init__(self, vae: dict[str, Any], gate_ranges: dict[str, Any]):
         super().__init__()
-        self.save_hyperparameters()
+        self.save_hyperparameters(logger=False)  # in the checkpoint; the run has the config
         self.model = CMVAE(vae["latent_dim"], vae["decoder"], vae["gate_head"])
         self.gate_norm = RangeNormaliser.from_cfg(gate_ranges)
         self.beta, self.gate_weight, self.lr = vae["beta"], vae["gate_weight"], vae["lr"]

@@ -94,11 +94,13 @@ class ExpertPilot:
 
     def steps_to_next_gate(self) -> int:
         """Line points from the progress index to the next gate centre ahead of it."""
+        assert self.line is not None, "reset() the expert on a track first"
         ahead = (self.gate_points - self.index) % len(self.line)
         return int(ahead[ahead > 0].min()) if (ahead > 0).any() else len(self.line)
 
     def _advance(self, position: np.ndarray) -> None:
         """Move the progress index to the nearest line point in a window ahead of it."""
+        assert self.line is not None, "reset() the expert on a track first"
         window = np.arange(self.index - 20, self.index + 200) % len(self.line)
         nearest = np.argmin(np.linalg.norm(self.line[window] - position, axis=1))
         self.index = int(window[nearest])

@@ -62,13 +62,13 @@ def step_response(
             raise RuntimeError("the step-response flight hit a race rule; check the track")
         fractions.append((velocity() - start) / (after[axis] - start))
     times = (np.arange(len(fractions)) + 1) / hz
-    fractions = np.asarray(fractions)
+    curve = np.asarray(fractions)
 
     def first(level: float) -> float:
-        reached = np.flatnonzero(fractions >= level)
+        reached = np.flatnonzero(curve >= level)
         return float(times[reached[0]]) if len(reached) else math.nan
 
-    return first(0.632), first(0.9), float(max(fractions.max() - 1.0, 0.0))
+    return first(0.632), first(0.9), float(max(curve.max() - 1.0, 0.0))
 
 
 def velocity_step_responses(world: RacingWorld) -> list[StepResponse]:

@@ -131,7 +131,7 @@ def _yaml(relevant: dict[str, Any]) -> str:
     return yaml.safe_dump(relevant, sort_keys=True)
 
 
-def map_units(fn: Callable[[int], Any], indices: Iterable[int], pool) -> Iterator[Any]:
+def map_units(fn: Callable[[Any], Any], indices: Iterable[Any], pool) -> Iterator[Any]:
     """Results of fn over indices, in order: in the worker pool, or inline without one."""
     yield from map(fn, indices) if pool is None else pool.imap(fn, indices)
 

@@ -14,8 +14,8 @@ from __future__ import annotations
 from omegaconf import DictConfig, OmegaConf
 
 from pipeline import cli
-from pipeline.closed_loop import EvalResult, Protocol, evaluate, model_specs, validate
-from pipeline.config import ConfigError, load_config
+from pipeline.closed_loop import EvalResult, HeadKey, Protocol, evaluate, model_specs, validate
+from pipeline.config import ConfigError, load_config, to_python
 from pipeline.models.policy_training import train_policies
 
 
@@ -23,14 +23,14 @@ def validate_study(cfg: DictConfig) -> list[int]:
     """The study's policy seeds, after every check of its settings."""
     validate(cfg)
     model_specs(cfg)
-    seeds = OmegaConf.to_container(cfg.study.seeds)
+    seeds = to_python(cfg.study.seeds)
     if not isinstance(seeds, list) or not seeds:
         raise ConfigError(f"study.seeds must be a non-empty list of integers, got {seeds!r}")
     if not all(isinstance(s, int) and not isinstance(s, bool) for s in seeds):
         raise ConfigError(f"study.seeds must be integers, got {seeds!r}")
     if len(set(seeds)) != len(seeds):
         raise ConfigError(f"study.seeds repeats a seed: {seeds!r}")
-    datasets = OmegaConf.to_container(cfg.study.datasets)
+    datasets = to_python(cfg.study.datasets)
     if not isinstance(datasets, list) or not datasets:
         raise ConfigError(
             f"study.datasets must be a non-empty list of dataset names, got {datasets!r}"
@@ -55,9 +55,9 @@ def main(overrides: list[str]) -> EvalResult:
     heads: dict[tuple[str, ...], set[str]] = {}
     for spec in specs.values():
         heads.setdefault(spec.inputs, set()).add(spec.head)
-    run_ids = []
+    run_ids: list[dict[HeadKey, str | None]] = []
     for seed in seeds:
-        ids = {}
+        ids: dict[HeadKey, str | None] = {}
         for inputs, kinds in sorted(heads.items()):
             print(f"study: policy seed {seed}, inputs {list(inputs)}, {sorted(kinds)}", flush=True)
             training = load_config(

@@ -17,7 +17,7 @@ import lightning as L
 import mlflow
 import numpy as np
 import torch
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 
 from pipeline import cli, tracking
 from pipeline.config import (
@@ -26,6 +26,7 @@ from pipeline.config import (
     project_path,
     require_fraction,
     require_positive,
+    to_python,
 )
 from pipeline.data.datamodule import InMemoryDataModule
 from pipeline.data.dataset import images_to_tensor
@@ -73,9 +74,9 @@ def run_key(cfg: DictConfig, data_hash: str) -> str:
     return config_hash(
         json.dumps(
             {
-                "vae": OmegaConf.to_container(cfg.vae),
+                "vae": to_python(cfg.vae),
                 "data": data_hash,
-                "normalisation": OmegaConf.to_container(cfg.normalisation.gate_pose),
+                "normalisation": to_python(cfg.normalisation.gate_pose),
             },
             sort_keys=True,
         )
@@ -100,7 +101,7 @@ def main(overrides: list[str]) -> str:
     collect_run = tracking.latest_finished_run(
         cfg, "collect", f"params.perception_content_hash = '{hashes['perception']}'"
     )
-    vae = OmegaConf.to_container(cfg.vae)
+    vae = to_python(cfg.vae)
     L.seed_everything(vae["seed"], workers=True)
     data = InMemoryDataModule(
         sources,
@@ -111,7 +112,7 @@ def main(overrides: list[str]) -> str:
         vae["seed"],
         vae["num_workers"],
     )
-    module = CMVAEModule(vae, OmegaConf.to_container(cfg.normalisation.gate_pose))
+    module = CMVAEModule(vae, to_python(cfg.normalisation.gate_pose))
     precision = auto_precision(vae["precision"])
     with training.training_run(cfg, "train-vae", f"train-vae-{key}") as session:
         mlflow.log_params(
@@ -133,7 +134,7 @@ def main(overrides: list[str]) -> str:
             {
                 "kind": "cmvae",
                 "vae": vae,
-                "gate_ranges": OmegaConf.to_container(cfg.normalisation.gate_pose),
+                "gate_ranges": to_python(cfg.normalisation.gate_pose),
                 "state_dict": best.model.state_dict(),
             },
             CMVAE_WEIGHTS,
@@ -146,6 +147,7 @@ def main(overrides: list[str]) -> str:
 
 @torch.no_grad()
 def log_figures(model: CMVAE, data: InMemoryDataModule, gate_norm) -> None:
+    assert data.data is not None, "the data module was set up by the training"
     images, gate = (
         data.data["images"][data.val_idx[:512]],
         data.data["gate_pose"][data.val_idx[:512]],
@@ -156,8 +158,8 @@ def log_figures(model: CMVAE, data: InMemoryDataModule, gate_norm) -> None:
     pred_gate = gate_norm.denormalise(model.gate(mu)).numpy()
     true_gate = gate.numpy().copy()
     degrees = np.array([1.0, 180 / np.pi, 180 / np.pi, 180 / np.pi])
-    with tempfile.TemporaryDirectory() as tmp:
-        tmp = Path(tmp)
+    with tempfile.TemporaryDirectory() as scratch:
+        tmp = Path(scratch)
         plots.image_rows(
             [("input", images[:12].numpy()), ("reconstruction", plots.to_uint8(recon[:12]))],
             tmp / "reconstructions.png",
@@ -188,7 +190,7 @@ def log_flight_frame_errors(cfg: DictConfig, model: CMVAE, gate_norm) -> None:
     directory = project_path(cfg.paths.datasets)
     size = (cfg.sim.camera.height, cfg.sim.camera.width)
     fov = math.radians(cfg.sim.camera.fov_deg)
-    for rn, hn in OmegaConf.to_container(cfg.collect.heldout.levels):
+    for rn, hn in to_python(cfg.collect.heldout.levels):
         name = heldout_name(rn, hn)
         path = require_dataset(directory, "policy", size, cfg.scale.name, name)
         with open_dataset(path, "policy", size) as file:

@@ -22,10 +22,10 @@ from pathlib import Path
 import mlflow
 import numpy as np
 import torch
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 
 from pipeline import cli, closed_loop, tracking
-from pipeline.config import ConfigError, load_config, project_path
+from pipeline.config import ConfigError, load_config, project_path, to_python
 from pipeline.data.episodes import episode_split
 from pipeline.data.normalisation import RangeNormaliser
 from pipeline.data.schema import content_hash, heldout_name, open_dataset, require_dataset
@@ -93,7 +93,7 @@ def validate(cfg: DictConfig) -> dict[str, Path]:
     directory = project_path(cfg.paths.datasets)
     size = (cfg.sim.camera.height, cfg.sim.camera.width)
     paths = {NOMINAL: require_dataset(directory, "policy", size, cfg.scale.name)}
-    for rn, hn in OmegaConf.to_container(cfg.collect.heldout.levels):
+    for rn, hn in to_python(cfg.collect.heldout.levels):
         name = heldout_name(rn, hn)
         paths[name] = require_dataset(directory, "policy", size, cfg.scale.name, name)
     return paths
@@ -187,7 +187,7 @@ def main(overrides: list[str], parent_run_id: str | None = None) -> UncertaintyR
     commands = RangeNormaliser.from_cfg(cfg.normalisation.commands)
     encoder = cmvae_from_payload(encoder_payload)
     head = build_head(heads[("ensemble", LATENT, 0)])
-    test_time = OmegaConf.to_container(cfg.policy)
+    test_time = to_python(cfg.policy)
     results: dict[tuple[str, str], dict] = {}
     curves: dict[tuple[str, str], np.ndarray] = {}
     roc: dict[str, list] = {name: [] for name in OOD_SCORES}
@@ -207,8 +207,8 @@ def main(overrides: list[str], parent_run_id: str | None = None) -> UncertaintyR
                 metrics = summary_metrics(scored, labelled.name, propagation, roc)
                 results[(propagation, labelled.name)] = metrics
                 log_child(cfg, parent.info.run_id, propagation, labelled, metrics)
-        with tempfile.TemporaryDirectory() as tmp:
-            tmp = Path(tmp)
+        with tempfile.TemporaryDirectory() as scratch:
+            tmp = Path(scratch)
             table = write_tables(results, tmp)
             plots.reliability_diagram(
                 curves, RELIABILITY_LEVELS, COMMAND_FIELDS, tmp / "reliability.png"
