@@ -240,12 +240,7 @@ def run_jobs(
         yield from pool.imap(run_job, jobs)
 
 
-FAILURES = (
-    Ending.CRASH.value,
-    Ending.LEFT_ARENA.value,
-    Ending.MISSED.value,
-    Ending.GATE_TIMEOUT.value,
-)
+FAILURES = (Ending.CRASH, Ending.LEFT_ARENA, Ending.MISSED, Ending.GATE_TIMEOUT)
 
 
 def failure_aurocs(rows: list[dict], window_s: float) -> dict[str, float]:
@@ -470,7 +465,7 @@ def flight_rows(results: list[dict]) -> list[dict[str, Any]]:
                 "track_seed": job.track_seed,
                 "episode_seed": job.episode_seed,
                 "gates_passed": flight.gates_passed,
-                "ending": flight.ending,
+                "ending": flight.ending_name,
                 "crashed": int(flight.crashed),
                 "sim_time_s": round(flight.sim_time_s, 3),
                 "lap_time_s": "" if flight.lap_time_s is None else round(flight.lap_time_s, 3),
@@ -531,7 +526,7 @@ def uncertainty_timelines(
             ax.plot(series["time"][-1], series["pred_std_total"][-1], "rx", ms=9, mew=2)
         rn, hn = levels[level]
         ax.set_title(
-            f"{model}, RN={rn:g} HN={hn:g}: {flight.gates_passed} gates, {flight.ending}",
+            f"{model}, RN={rn:g} HN={hn:g}: {flight.gates_passed} gates, {flight.ending_name}",
             fontsize=8,
         )
         ax.set_ylabel("std (normalised)", fontsize=7)

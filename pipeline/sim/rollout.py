@@ -12,12 +12,12 @@ from pipeline.sim.env import DroneRacingEnv, ending_from_code
 from pipeline.sim.world import Ending
 
 
-@dataclass
+@dataclass(frozen=True)
 class Flight:
     track_seed: int
     episode_seed: int
     gates_passed: int
-    ending: str
+    ending: Ending | None  # None: the rollout stopped before any race rule ended it
     sim_time_s: float
     lap_time_s: float | None  # mean time of the completed laps, None before one lap
     command_change: float  # mean |command_t - command_t-1|, summed over components
@@ -26,14 +26,18 @@ class Flight:
 
     @property
     def crashed(self) -> bool:
-        return self.ending in (Ending.CRASH.value, Ending.LEFT_ARENA.value)
+        return self.ending in (Ending.CRASH, Ending.LEFT_ARENA)
+
+    @property
+    def ending_name(self) -> str:
+        return "unfinished" if self.ending is None else self.ending.value
 
     def summary(self) -> dict:
         return {
             "track_seed": self.track_seed,
             "gates_passed": self.gates_passed,
             "crashed": self.crashed,
-            "ending": self.ending,
+            "ending": self.ending_name,
             "lap_time_s": None if self.lap_time_s is None else round(self.lap_time_s, 2),
             "sim_time_s": round(self.sim_time_s, 2),
         }
@@ -74,7 +78,7 @@ def fly(
         track_seed=track_seed,
         episode_seed=episode_seed,
         gates_passed=int(gates[-1]),
-        ending=ending.value if ending else "unfinished",
+        ending=ending,
         sim_time_s=float(times[-1]),
         lap_time_s=lap_time,
         command_change=change,

@@ -88,7 +88,7 @@ class SimConfig:
         )
 
 
-class Ending(enum.Enum):
+class Ending(enum.StrEnum):
     FINISHED = "finished"
     CRASH = "crash"
     LEFT_ARENA = "left_arena"
