@@ -211,5 +211,5 @@ def as_dict(cfg: DictConfig) -> dict[str, Any]:
 
 def to_python(node: Any) -> Any:
     """A config section as plain dicts, lists and scalars: how code that indexes settings or
-    hashes them reads the config (its schema was checked when it loaded)."""
-    return OmegaConf.to_container(node, resolve=True)
+    hashes them reads the config (its schema was checked when it loaded). Scalars pass through."""
+    return OmegaConf.to_container(node, resolve=True) if OmegaConf.is_config(node) else node

@@ -41,13 +41,13 @@ def server_command(kind: str, port: int, uri: str, tmp_path: Path) -> tuple[list
 
 
 @pytest.fixture(params=["mlflow", "make ui"])
-def server(request, smoke_data, tmp_path):
+def server(request, smoke_models, tmp_path):
     port = free_port()
-    command, cwd = server_command(request.param, port, smoke_data["uri"], tmp_path)
+    command, cwd = server_command(request.param, port, smoke_models["uri"], tmp_path)
     proc = subprocess.Popen(
         command,
         cwd=cwd,
-        env={**os.environ, "MLFLOW_TRACKING_URI": smoke_data["uri"]},
+        env={**os.environ, "MLFLOW_TRACKING_URI": smoke_models["uri"]},
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
         start_new_session=True,  # make's children go with it
@@ -93,3 +93,31 @@ def test_ui_serves_runs_and_artifacts(server):
     query = urllib.parse.urlencode({"run_uuid": run_id, "path": "policy_samples.png"})
     with urllib.request.urlopen(f"{server}/get-artifact?{query}", timeout=10) as response:
         assert response.read(8) == b"\x89PNG\r\n\x1a\n"
+
+
+def get(url: str, **query: str) -> dict:
+    with urllib.request.urlopen(f"{url}?{urllib.parse.urlencode(query)}", timeout=10) as response:
+        return json.load(response)
+
+
+def test_ui_shows_registered_models_datasets_system_metrics_and_config(server):
+    """The Models tab: the flying policy by alias, its version pointing at its train-ensemble
+    run; that run's dataset inputs with digests and its config.yaml; the CM-VAE by alias, its
+    train-vae run with system metrics (the smoke policy trainings end within one sample)."""
+    api = f"{server}/api/2.0/mlflow"
+    version = get(
+        f"{api}/registered-models/alias", name="drone-racing-ensemble", alias="smoke-latest"
+    )["model_version"]
+    run = get(f"{api}/runs/get", run_id=version["run_id"])["run"]
+    tags = {t["key"]: t["value"] for t in run["data"]["tags"]}
+    assert tags["stage"] == "train-ensemble" and tags["policy"] == "ensemble"
+    inputs = run["inputs"]["dataset_inputs"]
+    assert {i["dataset"]["name"] for i in inputs} >= {"policy"}
+    assert all(len(i["dataset"]["digest"]) == 32 for i in inputs)
+    files = {f["path"] for f in get(f"{api}/artifacts/list", run_id=version["run_id"])["files"]}
+    assert {"config.yaml", "model", "checkpoints"} <= files
+    cmvae = get(f"{api}/registered-models/alias", name="drone-racing-cmvae", alias="smoke-latest")
+    vae_run = get(f"{api}/runs/get", run_id=cmvae["model_version"]["run_id"])["run"]
+    assert {t["key"]: t["value"] for t in vae_run["data"]["tags"]}["stage"] == "train-vae"
+    metrics = {m["key"] for m in vae_run["data"]["metrics"]}
+    assert "system/cpu_utilization_percentage" in metrics

@@ -21,12 +21,19 @@ from pipeline.data.dataset import images_to_tensor
 from pipeline.data.episodes import episode_split, read_policy_files
 from pipeline.data.normalisation import RangeNormaliser
 from pipeline.data.schema import combined_hash, config_hash, content_hash, require_dataset
-from pipeline.models import plots, training
+from pipeline.models import plots, registry, training
 from pipeline.models.cmvae import CMVAE
 from pipeline.models.inputs import inputs_tag, policy_inputs
 from pipeline.models.mixture import mixture_moments
 from pipeline.models.policy_module import PolicyModule, sample_latent
-from pipeline.models.store import POLICY_WEIGHTS, load_cmvae, save_weights
+from pipeline.models.store import (
+    CMVAE_WEIGHTS,
+    POLICY_WEIGHTS,
+    cmvae_from_payload,
+    find_run,
+    load_weights,
+    save_weights,
+)
 from pipeline.sim.geometry import COMMAND_FIELDS, COMMAND_UNITS
 
 
@@ -64,7 +71,9 @@ def train_policies(cfg: DictConfig, parent_run_id: str | None = None) -> dict[st
     MLflow run; returns {kind: run id}. A finished run with the same config, encoder and data
     is reused unless force=true; `parent_run_id` nests the runs under another stage's run."""
     paths = validate(cfg)
-    encoder, vae_run_id = load_cmvae(cfg, cfg.vae_run_id)
+    vae_run_id = find_run(cfg, "train-vae", cfg.vae_run_id, "make train-vae").info.run_id
+    encoder_payload = load_weights(vae_run_id, CMVAE_WEIGHTS)
+    encoder = cmvae_from_payload(encoder_payload)
     if encoder.latent_dim != cfg.vae.latent_dim:
         raise ConfigError(
             f"the CM-VAE of run {vae_run_id} has a {encoder.latent_dim}-d latent, the config says "
@@ -123,6 +132,7 @@ def train_policies(cfg: DictConfig, parent_run_id: str | None = None) -> dict[st
             {"lineage.vae_run_id": vae_run_id, "lineage.dataset_hash": data_hash},
             norm,
             list(zip(paths, hashes)),
+            encoder_payload,
             parent_run_id,
         )
     return run_ids
@@ -138,10 +148,12 @@ def train_policy(
     lineage: dict[str, str],
     norm: RangeNormaliser,
     datasets: list[tuple[Path, str]],
+    encoder_payload: dict,
     parent_run_id: str | None = None,
 ) -> str:
     """One Lightning training of `kind` in its own MLflow run; `datasets` are (path, content
-    hash) of the files it trains on, logged as the run's inputs."""
+    hash) of the files it trains on, logged as the run's inputs. A policy on the latent alone
+    is also registered as the flying policy (camera frame in, command out)."""
     mu, logvar, target = tensors
     train_idx, val_idx = (torch.from_numpy(i) for i in split)
     seed = policy["seed"] + (0 if kind == "bc" else 1)
@@ -182,16 +194,23 @@ def train_policy(
         best, final = session.fit(
             module, monitor, epochs, seed, train_dataloaders=train, val_dataloaders=val
         )
-        save_weights(
-            {
-                "kind": kind,
-                "policy": policy,
-                "latent_dim": mu.shape[1],
-                "commands_range": {"low": norm.low.tolist(), "high": norm.high.tolist()},
-                "state_dict": best.net.state_dict(),
-            },
-            POLICY_WEIGHTS[kind],
-        )
+        payload = {
+            "kind": kind,
+            "policy": policy,
+            "latent_dim": mu.shape[1],
+            "commands_range": {"low": norm.low.tolist(), "high": norm.high.tolist()},
+            "state_dict": best.net.state_dict(),
+        }
+        save_weights(payload, POLICY_WEIGHTS[kind])
+        if inputs_tag(policy["inputs"]) == "latent":
+            registry.log_and_register(
+                kind,
+                cfg.scale.name,
+                {"cmvae": encoder_payload, "policy": payload},
+                "FlyingPolicy",
+                (cfg.sim.camera.height, cfg.sim.camera.width),
+                flying_settings(cfg, kind),
+            )
         log_prediction_plot(best.eval(), kind, mu[val_idx], logvar[val_idx], target[val_idx], norm)
         final = {k: round(v, 4) for k, v in final.items()}
         print(f"train-ensemble [{kind}]:", json.dumps(dict(sorted(final.items()))))
@@ -222,3 +241,16 @@ def log_prediction_plot(
             std,
         )
         mlflow.log_artifact(str(out), "figures")
+
+
+def flying_settings(cfg: DictConfig, kind: str) -> dict:
+    """Algorithm 1's test-time settings of the registered flying policy: the ensemble with
+    eval.samples latent samples x eval.members members (BCE in make eval), BC with one sample."""
+    ensemble = kind == "ensemble"
+    return {
+        "name": "BCE" if ensemble else "BC",
+        "samples": cfg.eval.samples if ensemble else 1,
+        "members": cfg.eval.members if ensemble else 1,
+        **{key: to_python(cfg.policy[key]) for key in ("propagation", "action", "unscented")},
+        "seed": cfg.policy.seed,
+    }

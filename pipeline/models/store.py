@@ -59,14 +59,19 @@ def load_weights(run_id: str, name: str) -> dict[str, Any]:
 def find_run(
     cfg: DictConfig, stage: str, run_id: str | None, make_target: str, extra_filter: str = ""
 ) -> Run:
-    """`run_id` if given, else the latest finished `stage` run at this scale."""
+    """`run_id` if given (a run id, or a registered model version `models:/<name>@<alias>` or
+    `models:/<name>/<version>`, standing for the run it was logged from), else the latest
+    finished `stage` run at this scale."""
     tracking.setup(cfg)
     if run_id:
         try:
+            if run_id.startswith("models:/"):
+                run_id = registered_run(run_id)
             run = mlflow.get_run(run_id)
         except mlflow.exceptions.MlflowException:
             raise StageInputError(
-                f"no MLflow run {run_id!r}; run `{make_target}` or pass a valid id"
+                f"no MLflow run {run_id!r}; run `{make_target}` or pass a valid run id or "
+                "models:/<name>@<alias>"
             ) from None
         if run.data.tags.get("stage") != stage or run.info.status != "FINISHED":
             raise StageInputError(f"run {run_id} is not a finished {stage} run")
@@ -122,3 +127,21 @@ def load_policy_payload(
     )
     run = find_run(cfg, "train-ensemble", run_id, target, extra_filter=query)
     return run.info.run_id, load_weights(run.info.run_id, POLICY_WEIGHTS[kind])
+
+
+def registered_run(uri: str) -> str:
+    """The run a registered model version was logged from: `models:/<name>@<alias>` or
+    `models:/<name>/<version>`."""
+    client = mlflow.MlflowClient()
+    path = uri.removeprefix("models:/")
+    if "@" in path:
+        name, version_alias = path.split("@", 1)
+        version = client.get_model_version_by_alias(name, version_alias)
+    elif "/" in path:
+        name, number = path.rsplit("/", 1)
+        version = client.get_model_version(name, number)
+    else:
+        raise mlflow.exceptions.MlflowException(f"{uri} names no version: add @<alias> or /<n>")
+    if not version.run_id:
+        raise mlflow.exceptions.MlflowException(f"{uri} has no source run")
+    return version.run_id

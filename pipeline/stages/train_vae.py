@@ -38,7 +38,7 @@ from pipeline.data.schema import (
     open_dataset,
     require_dataset,
 )
-from pipeline.models import plots, training
+from pipeline.models import plots, registry, training
 from pipeline.models.cmvae import CMVAE
 from pipeline.models.store import CMVAE_WEIGHTS, save_weights
 from pipeline.models.vae_module import CMVAEModule, flight_frame_errors
@@ -130,14 +130,16 @@ def main(overrides: list[str]) -> str:
         best, final = session.fit(
             module, "val_loss", vae["epochs"], vae["seed"], precision, datamodule=data
         )
-        save_weights(
-            {
-                "kind": "cmvae",
-                "vae": vae,
-                "gate_ranges": to_python(cfg.normalisation.gate_pose),
-                "state_dict": best.model.state_dict(),
-            },
-            CMVAE_WEIGHTS,
+        payload = {
+            "kind": "cmvae",
+            "vae": vae,
+            "gate_ranges": to_python(cfg.normalisation.gate_pose),
+            "state_dict": best.model.state_dict(),
+        }
+        save_weights(payload, CMVAE_WEIGHTS)
+        image_size = (cfg.sim.camera.height, cfg.sim.camera.width)
+        registry.log_and_register(
+            "cmvae", cfg.scale.name, {"cmvae": payload}, "CMVAEModel", image_size
         )
         log_figures(best.model.eval(), data, module.gate_norm)
         log_flight_frame_errors(cfg, best.model, module.gate_norm)

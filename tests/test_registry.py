@@ -1,0 +1,79 @@
+"""Registered models: the CM-VAE and the flying policies as MLflow pyfunc models, by alias,
+checked against the training runs' own weights through the project's Algorithm 1."""
+
+import mlflow
+import numpy as np
+import pytest
+import torch
+
+from pipeline import closed_loop
+from pipeline.config import load_config, to_python
+from pipeline.data.dataset import images_to_tensor
+from pipeline.data.normalisation import RangeNormaliser
+from pipeline.data.schema import open_dataset
+from pipeline.errors import StageInputError
+from pipeline.models import registry, store
+from pipeline.models.predictive import LATENT, ModelSpec, policy_for
+from tests.conftest import tracking_uri
+
+
+@pytest.fixture(scope="module")
+def frames(smoke_models) -> np.ndarray:
+    with open_dataset(smoke_models["paths"]["policy"], "policy") as file:
+        return file["images"][:8]
+
+
+@pytest.mark.parametrize("kind", ["bc", "ensemble"])
+def test_flying_policy_by_alias_flies_like_its_run(smoke_models, frames, kind):
+    cfg = load_config(smoke_models["overrides"])
+    uri = f"models:/{registry.REGISTERED[kind]}@smoke-latest"
+    with tracking_uri(smoke_models["uri"]):
+        mlflow.set_tracking_uri(smoke_models["uri"])
+        run_id = store.registered_run(uri)
+        run = mlflow.get_run(run_id)
+        assert run.data.tags["stage"] == "train-ensemble" and run.data.tags["policy"] == kind
+        out = mlflow.pyfunc.load_model(uri).predict(frames)
+        _, payload = store.load_policy_payload(cfg, kind, LATENT, run_id)
+        encoder, _ = store.load_cmvae(cfg, run.data.params["lineage.vae_run_id"])
+    ensemble = kind == "ensemble"
+    spec = ModelSpec(
+        "BCE" if ensemble else "BC",
+        kind,
+        cfg.eval.samples if ensemble else 1,
+        cfg.eval.members if ensemble else 1,
+    )
+    commands = RangeNormaliser(**payload["commands_range"])
+    policy = policy_for(encoder, store.build_head(payload), spec, commands, to_python(cfg.policy))
+    policy.reseed(cfg.policy.seed)
+    action, total, _, epistemic, _ = policy(torch.from_numpy(frames).movedim(-1, -3))
+    np.testing.assert_allclose(out["command"], action.numpy(), rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(out["std_total"], total.numpy(), rtol=1e-5, atol=1e-6)
+    assert out["command"].shape == (len(frames), 4)
+    assert (out["std_epistemic"] > 0).all() == ensemble  # BC: one deterministic head
+    np.testing.assert_allclose(out["std_epistemic"], epistemic.numpy(), rtol=1e-5, atol=1e-6)
+
+
+def test_cmvae_by_alias_encodes_like_its_run(smoke_models, frames):
+    cfg = load_config(smoke_models["overrides"])
+    with tracking_uri(smoke_models["uri"]):
+        mlflow.set_tracking_uri(smoke_models["uri"])
+        out = mlflow.pyfunc.load_model("models:/drone-racing-cmvae@smoke-latest").predict(frames)
+        run_id = store.registered_run("models:/drone-racing-cmvae@smoke-latest")
+        encoder, _ = store.load_cmvae(cfg, run_id)
+    mu, _ = encoder.encode(images_to_tensor(frames))
+    np.testing.assert_allclose(out["mu"], mu.detach().numpy(), rtol=1e-5, atol=1e-6)
+    assert out["gate_pose"].shape == (len(frames), 4)
+
+
+def test_eval_loads_a_registered_version(smoke_models):
+    uri = "models:/drone-racing-ensemble@smoke-latest"
+    cfg = load_config([*smoke_models["overrides"], f"eval.ensemble_run_id='{uri}'"])
+    with tracking_uri(smoke_models["uri"]):
+        specs = closed_loop.model_specs(
+            load_config([*smoke_models["overrides"], "eval.models=[BCE-UI1]"])
+        )
+        _, _, lineage = closed_loop.load_trained(cfg, specs)
+        assert lineage["lineage.ensemble_run_id"] == store.registered_run(uri)
+        bad = load_config([*smoke_models["overrides"], "eval.ensemble_run_id='models:/nope@x'"])
+        with pytest.raises(StageInputError, match="no MLflow run 'models:/nope@x'"):
+            closed_loop.load_trained(bad, specs)
