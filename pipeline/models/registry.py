@@ -132,7 +132,9 @@ def log_and_register(
     model config) of the active run, register it as REGISTERED[kind] and point `<scale>-latest`
     at the new version; returns the version."""
     example = np.zeros((1, *image_size, 3), dtype=np.uint8)
-    with tempfile.TemporaryDirectory() as scratch:
+    # Building the networks (here and in MLflow's check of the input example) draws initial
+    # weights from torch's global generator: the caller's random stream is left as it was.
+    with torch.random.fork_rng(), tempfile.TemporaryDirectory() as scratch:
         files = {"settings": str(Path(scratch) / "settings.json")}
         Path(files["settings"]).write_text(json.dumps({"class": model_class, **(settings or {})}))
         for name, payload in payloads.items():
