@@ -14,7 +14,7 @@ import mlflow
 from omegaconf import OmegaConf
 
 from benchmarks import collect_speed, policy_speed, response, training_speed
-from pipeline import cli, closed_loop, tracking
+from pipeline import cli, tables, tracking
 from pipeline.config import as_dict, load_config
 
 GOALS = {  # metric: (goal, higher is better)
@@ -61,7 +61,7 @@ def main(overrides: list[str]) -> dict[str, float]:
         mlflow.log_dict(results, "bench.json")
         rows = [goal_row(name, value) for name, value in results.items()]
         with tempfile.TemporaryDirectory() as tmp:
-            for path in closed_loop.write_table(rows, Path(tmp), "bench")[:2]:
+            for path in tables.write_table(rows, Path(tmp), "bench")[:2]:
                 mlflow.log_artifact(str(path))
     print(f"{'metric':42s} {'value':>10s}  goal")
     for row in rows:

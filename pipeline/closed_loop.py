@@ -9,7 +9,6 @@ two cores without oversubscription.
 
 from __future__ import annotations
 
-import csv
 import math
 import multiprocessing
 import tempfile
@@ -26,7 +25,7 @@ import torch
 from omegaconf import DictConfig
 from tqdm import tqdm
 
-from pipeline import stats, tracking
+from pipeline import stats, tables, tracking
 from pipeline.config import ConfigError, as_dict, to_python
 from pipeline.data.normalisation import RangeNormaliser
 from pipeline.errors import StageInputError
@@ -396,36 +395,6 @@ def table_rows(
     return shown, numeric
 
 
-def markdown_table(rows: list[dict[str, Any]]) -> str:
-    columns = list(rows[0])
-    markdown = "| " + " | ".join(columns) + " |\n|" + "---|" * len(columns) + "\n"
-    return markdown + "".join("| " + " | ".join(str(r[c]) for c in columns) + " |\n" for r in rows)
-
-
-def write_csv(rows: list[dict[str, Any]], path: Path) -> Path:
-    """Rows with the same keys through the csv module (quoted where a cell needs it)."""
-    with path.open("w", newline="") as file:
-        writer = csv.DictWriter(file, fieldnames=list(rows[0]))
-        writer.writeheader()
-        writer.writerows(rows)
-    return path
-
-
-def write_table(
-    rows: list[dict[str, Any]],
-    directory: Path,
-    stem: str = "table1",
-    csv_rows: list[dict[str, Any]] | None = None,
-) -> tuple[Path, Path, str]:
-    """<stem>.md of `rows` and <stem>.csv of `csv_rows` (default: the same rows); returns
-    both paths and the markdown."""
-    markdown = markdown_table(rows)
-    md_path = directory / f"{stem}.md"
-    md_path.write_text(markdown)
-    csv_path = write_csv(csv_rows or rows, directory / f"{stem}.csv")
-    return md_path, csv_path, markdown
-
-
 FLIGHT_COLUMNS = (
     "model",
     "seed",
@@ -645,10 +614,10 @@ def evaluate(
         differences = comparisons(summary, models, levels, cfg.eval.comparisons)
         with tempfile.TemporaryDirectory() as scratch:
             tmp = Path(scratch)
-            markdown = write_table(rows, tmp, csv_rows=numeric)[2]
-            write_csv(flight_rows(results), tmp / "flights.csv")
+            markdown = tables.write_table(rows, tmp, "table1", csv_rows=numeric)[2]
+            tables.write_csv(flight_rows(results), tmp / "flights.csv")
             if differences:
-                markdown_diff = write_table(differences, tmp, "comparisons")[2]
+                markdown_diff = tables.write_table(differences, tmp, "comparisons")[2]
                 mlflow.log_metrics(comparison_metrics(differences))
             bar_chart(summary, models, levels, tmp / "gates_by_level.png")
             plot_trajectories(cfg, results, levels, tmp / "trajectories.png")

@@ -1,6 +1,8 @@
 """`make report` at smoke scale: built from the real smoke store after eval and uncertainty."""
 
 import base64
+import csv
+import io
 import re
 
 import mlflow
@@ -60,3 +62,26 @@ def test_no_eval_run_names_make_eval(mlflow_store, tmp_path):
     with pytest.raises(StageInputError, match="run `make eval SCALE=smoke`"):
         report.main(["scale=smoke", f"report.path={tmp_path / 'r.html'}"])
     assert not (tmp_path / "r.html").exists()
+
+
+NUMERIC = re.compile(r"^(gates_(mean|ci_low|ci_high).*|mean|ci_low|ci_high|p_value|crash_rate)$")
+
+
+def test_every_csv_the_pipeline_logged_parses_with_numeric_columns(built):
+    """table1, comparisons, flights, sweep_summary, uncertainty: every row as wide as its
+    header, interval columns numbers (not "30.5 ± 2.9" strings)."""
+    mlflow.set_tracking_uri(built["uri"])
+    client = mlflow.MlflowClient()
+    seen = set()
+    for run in mlflow.search_runs(experiment_names=["drone-racing"], output_format="list"):
+        for item in client.list_artifacts(run.info.run_id):
+            if not item.path.endswith(".csv"):
+                continue
+            text = mlflow.artifacts.load_text(f"runs:/{run.info.run_id}/{item.path}")
+            header, *rows = list(csv.reader(io.StringIO(text)))
+            assert rows and all(len(row) == len(header) for row in rows), item.path
+            for column, cells in zip(header, zip(*rows)):
+                if NUMERIC.match(column):
+                    assert all(cell == "" or float(cell) == float(cell) for cell in cells)
+            seen.add(item.path)
+    assert {"table1.csv", "flights.csv", "sweep_summary.csv", "uncertainty.csv"} <= seen

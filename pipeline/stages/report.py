@@ -23,7 +23,7 @@ import mlflow
 from mlflow.entities import Run
 from omegaconf import DictConfig
 
-from pipeline import cli, tracking
+from pipeline import cli, tables, tracking
 from pipeline.config import ensure_writable_dir, load_config, project_path
 from pipeline.errors import StageInputError
 
@@ -105,12 +105,13 @@ class Page:
             f"<figcaption class=note>{html.escape(caption)}</figcaption></figure>"
         )
 
-    def markdown_table(self, run: Run, path: str) -> None:
+    def csv_table(self, run: Run, path: str) -> None:
+        """A CSV artifact of the run, intervals joined for reading (`tables.intervals_joined`)."""
         local = self.artifact(run, path)
         if local is None:
             self.note(f"(table {path} not in run {run.info.run_id})")
             return
-        self.add(markdown_table_html(local.read_text()))
+        self.table(*tables.intervals_joined(*tables.read_csv(local)))
 
     def table(self, header: list[str], rows: list[list[str]]) -> None:
         self.add(html_table(header, rows))
@@ -135,13 +136,6 @@ def html_table(header: list[str], rows: list[list[str]]) -> str:
     return f"<table><tr>{head}</tr>{body}</table>"
 
 
-def markdown_table_html(markdown: str) -> str:
-    """A pipe table (header, separator, rows) as an HTML table."""
-    lines = [line.strip() for line in markdown.strip().splitlines() if line.strip()]
-    cells = [[c.strip() for c in line.strip("|").split("|")] for line in lines]
-    return html_table(cells[0], cells[2:])
-
-
 def latest_or_note(page: Page, cfg: DictConfig, stage: str, missing: str) -> Run | None:
     """The latest top-level finished run of `stage`, or None after noting `missing` (which
     says what command produces it)."""
@@ -164,7 +158,7 @@ def section_table1(page: Page, run: Run) -> None:
         f"From eval {run_label(run)}. Ours: mean [95% bootstrap interval over tracks and "
         "training seeds]."
     )
-    page.markdown_table(run, "table1.md")
+    page.csv_table(run, "table1.csv")
     page.figure(run, "gates_by_level.png", "Gates by noise level, mean and 95% bootstrap CI")
     page.figure(run, "trajectories.png", "First track of every level, top-down")
     page.heading("Uncertainty along the flights", 3)
@@ -230,9 +224,9 @@ def section_study(page: Page, cfg: DictConfig) -> None:
         f"policy.datasets={params.get('policy.datasets', '?')}; mean [95% two-way bootstrap "
         "interval over tracks and seeds]."
     )
-    page.markdown_table(run, "table1.md")
+    page.csv_table(run, "table1.csv")
     page.heading("Paired differences (same tracks and seeds; sign-flip permutation p)", 3)
-    page.markdown_table(run, "comparisons.md")
+    page.csv_table(run, "comparisons.csv")
     page.figure(run, "gates_by_level.png", "Gates by noise level, mean and 95% bootstrap CI")
 
 
@@ -249,7 +243,7 @@ def section_sweeps(page: Page, cfg: DictConfig) -> None:
     for keys, run in latest.items():
         page.heading(f"Swept: {keys}", 3)
         page.note(f"From sweep {run_label(run)}; grid {run.data.params.get('sweep.grid', '?')}.")
-        page.markdown_table(run, "sweep_summary.md")
+        page.csv_table(run, "sweep_summary.csv")
         page.figure(run, "sweep_gates.png", f"Gates against {keys}")
 
 
@@ -266,7 +260,7 @@ def section_uncertainty(page: Page, cfg: DictConfig) -> None:
         "nominal = the policy set's validation episodes, heldout-RN-HN = expert flights on "
         "noisy tracks; AUROC separates nominal from that level's frames."
     )
-    page.markdown_table(run, "uncertainty.md")
+    page.csv_table(run, "uncertainty.csv")
     page.figure(run, "reliability.png", "Reliability diagrams of the PIT (diagonal = calibrated)")
     page.figure(run, "ood_roc.png", "ROC of nominal vs noisy-track frames, per score")
 
@@ -291,9 +285,9 @@ def section_bench(page: Page, cfg: DictConfig) -> None:
     if run is None:
         return
     page.note(f"From bench {run_label(run)}; ratios of two variants in one run, medians.")
-    if page.artifact(run, "bench.md") is not None:
-        page.markdown_table(run, "bench.md")
-    else:  # a run from before bench.md was logged
+    if page.artifact(run, "bench.csv") is not None:
+        page.csv_table(run, "bench.csv")
+    else:  # a run from before bench.csv was logged
         page.metrics_table(run)
 
 

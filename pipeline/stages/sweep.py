@@ -25,7 +25,7 @@ from hydra.core.override_parser.overrides_parser import OverridesParser
 from hydra.errors import HydraException
 from omegaconf import OmegaConf
 
-from pipeline import cli, closed_loop, tracking
+from pipeline import cli, closed_loop, tables, tracking
 from pipeline.config import ConfigError, load_config
 from pipeline.plotting import plt, save
 
@@ -143,8 +143,8 @@ def main(argv: list[str]) -> dict:
                     result.run_id, f"gates_mean_{model}_level{level}", s["gates_mean"]
                 )
         with tempfile.TemporaryDirectory() as tmp:
-            md, csv, table = closed_loop.write_table(
-                summary_rows(rows, list(swept)), Path(tmp), "sweep_summary"
+            md, csv, table = tables.write_table(
+                summary_rows(rows, list(swept)), Path(tmp), "sweep_summary", csv_rows=rows
             )
             for path in (md, csv, sweep_plot(rows, list(swept), Path(tmp) / "sweep_gates.png")):
                 mlflow.log_artifact(str(path))

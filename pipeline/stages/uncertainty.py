@@ -23,8 +23,9 @@ import mlflow
 import numpy as np
 import torch
 from omegaconf import DictConfig
+from tqdm import tqdm
 
-from pipeline import cli, closed_loop, tracking
+from pipeline import cli, closed_loop, tables, tracking
 from pipeline.config import ConfigError, load_config, project_path, to_python
 from pipeline.data.episodes import episode_split
 from pipeline.data.normalisation import RangeNormaliser
@@ -195,18 +196,24 @@ def main(overrides: list[str], parent_run_id: str | None = None) -> UncertaintyR
         mlflow.log_params(lineage)
         for path in paths.values():
             tracking.log_dataset(path, content_hash(path), "evaluation")
+        bar = tqdm(
+            total=len(spec.propagations) * len(sets), unit="set", desc="uncertainty", disable=None
+        )
         for propagation in spec.propagations:
             policy = policy_for(encoder, head, model, commands, test_time, propagation)
             scored = {}
             for labelled in sets:
+                bar.set_postfix_str(f"{propagation} {labelled.name}")
                 policy.reseed(spec.seed)
                 pred = predict(policy, labelled.images, spec.batch, commands)
                 scored[labelled.name] = score(pred, labelled.commands, spec.batch, commands)
                 curves[(propagation, labelled.name)] = scored[labelled.name]["reliability"]
+                bar.update()
             for labelled in sets:
                 metrics = summary_metrics(scored, labelled.name, propagation, roc)
                 results[(propagation, labelled.name)] = metrics
                 log_child(cfg, parent.info.run_id, propagation, labelled, metrics)
+        bar.close()
         with tempfile.TemporaryDirectory() as scratch:
             tmp = Path(scratch)
             table = write_tables(results, tmp)
@@ -264,11 +271,12 @@ def write_tables(results: dict[tuple[str, str], dict], directory: Path) -> str:
         {
             "propagation": propagation,
             "data": name,
-            **{c: f"{metrics[c]:.3f}" if c in metrics else "-" for c in columns},
+            **{c: round(metrics[c], 4) if c in metrics else "" for c in columns},
         }
         for (propagation, name), metrics in results.items()
     ]
-    return closed_loop.write_table(rows, directory, "uncertainty")[2]
+    shown = [{k: "-" if v == "" else v for k, v in row.items()} for row in rows]
+    return tables.write_table(shown, directory, "uncertainty", csv_rows=rows)[2]
 
 
 if __name__ == "__main__":
