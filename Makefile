@@ -8,7 +8,7 @@ STAMP := $(VENV)/.installed-stamp
 
 .DEFAULT_GOAL := help
 UI_PORT ?= 5000
-.PHONY: help setup all collect train-vae train-ensemble eval study dagger compare report sweep fly ui test test-fast bench lint clean-data
+.PHONY: help setup all collect train-vae train-ensemble eval study dagger compare report figures sweep fly ui test test-fast bench lint clean-data
 
 help: ## list the targets
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  make %-16s %s\n", $$1, $$2}'
@@ -55,6 +55,9 @@ report: setup ## one self-contained HTML page from MLflow -> reports/$(SCALE)/re
 
 sweep: setup ## e.g. make sweep SWEEP="--param samples=1,3,5"
 	$(PY) -m pipeline.sweep $(SWEEP) scale=$(SCALE) $(ARGS)
+
+figures: setup ## the README's pictures from the latest runs of SCALE -> docs/figures/
+	$(PY) -m pipeline.stages.figures scale=$(SCALE) $(ARGS)
 
 ui: setup ## MLflow UI of the project's store (MLFLOW_TRACKING_URI if set) on http://127.0.0.1:$(UI_PORT)
 	"$(VENV)/bin/mlflow" server \

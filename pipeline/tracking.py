@@ -254,6 +254,25 @@ def latest_finished_run(cfg: DictConfig, stage: str, extra_filter: str = "") -> 
     return runs[0] if runs else None
 
 
+def top_level_runs(cfg: DictConfig, stage: str, limit: int = 50) -> list[Run]:
+    """Finished runs of `stage` at this scale that are not nested in another run, newest first.
+
+    Sweeps nest eval runs inside themselves; those are not the stage's own results.
+    """
+    experiment_id = setup(cfg)
+    runs = mlflow.search_runs(
+        [experiment_id],
+        filter_string=(
+            f"tags.stage = '{stage}' and tags.scale = '{cfg.scale.name}' "
+            "and attributes.status = 'FINISHED'"
+        ),
+        order_by=["attributes.start_time DESC"],
+        max_results=1000,
+        output_format="list",
+    )
+    return [r for r in runs if "mlflow.parentRunId" not in r.data.tags][:limit]
+
+
 def log_child_run(
     cfg: DictConfig,
     parent_run_id: str,

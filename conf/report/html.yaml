@@ -1,2 +1,3 @@
 # `make report`: one self-contained HTML page of the scale's latest results in MLflow.
 path: reports/${scale.name}/report.html
+figures: docs/figures     # `make figures`: the README's pictures, copied from the latest runs

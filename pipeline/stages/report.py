@@ -37,25 +37,6 @@ img { max-width: 100%; border: 1px solid #ddd; margin: 0.4em 0; }
 """
 
 
-def top_level_runs(cfg: DictConfig, stage: str, limit: int = 50) -> list[Run]:
-    """Finished runs of `stage` at this scale that are not nested in another run, newest first.
-
-    Sweeps nest eval runs inside themselves; those are not the stage's own results.
-    """
-    experiment_id = tracking.setup(cfg)
-    runs = mlflow.search_runs(
-        [experiment_id],
-        filter_string=(
-            f"tags.stage = '{stage}' and tags.scale = '{cfg.scale.name}' "
-            "and attributes.status = 'FINISHED'"
-        ),
-        order_by=["attributes.start_time DESC"],
-        max_results=1000,
-        output_format="list",
-    )
-    return [r for r in runs if "mlflow.parentRunId" not in r.data.tags][:limit]
-
-
 def children(run: Run) -> list[Run]:
     return mlflow.search_runs(
         [run.info.experiment_id],
@@ -139,7 +120,7 @@ def html_table(header: list[str], rows: list[list[str]]) -> str:
 def latest_or_note(page: Page, cfg: DictConfig, stage: str, missing: str) -> Run | None:
     """The latest top-level finished run of `stage`, or None after noting `missing` (which
     says what command produces it)."""
-    runs = top_level_runs(cfg, stage, limit=1)
+    runs = tracking.top_level_runs(cfg, stage, limit=1)
     if not runs:
         page.note(missing)
         return None
@@ -233,7 +214,7 @@ def section_study(page: Page, cfg: DictConfig) -> None:
 def section_sweeps(page: Page, cfg: DictConfig) -> None:
     page.heading("Sweeps (closed loop, mean [95% bootstrap CI])")
     latest: dict[str, Run] = {}
-    for run in top_level_runs(cfg, "sweep"):
+    for run in tracking.top_level_runs(cfg, "sweep"):
         latest.setdefault(run.data.tags.get("swept_keys", "?"), run)
     if not latest:
         page.note(
@@ -269,7 +250,7 @@ def section_training(page: Page, cfg: DictConfig) -> None:
     page.heading("Training (final metrics)")
     latest: dict[str, Run] = {}
     for stage in ("train-vae", "train-ensemble"):
-        for run in top_level_runs(cfg, stage, limit=1000):
+        for run in tracking.top_level_runs(cfg, stage, limit=1000):
             latest.setdefault(f"{stage}: {run.data.tags.get('policy', 'cm-vae')}", run)
     if not latest:
         page.note("No training run at this scale yet: make train-vae train-ensemble.")
@@ -296,7 +277,7 @@ def main(overrides: list[str]) -> Path:
     cfg = load_config(overrides)
     out = project_path(cfg.report.path)
     ensure_writable_dir(out.parent)
-    evals = top_level_runs(cfg, "eval", limit=1)
+    evals = tracking.top_level_runs(cfg, "eval", limit=1)
     if not evals:
         raise StageInputError(
             f"no finished eval run at scale {cfg.scale.name!r}; "
