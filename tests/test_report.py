@@ -4,13 +4,14 @@ import base64
 import csv
 import io
 import re
+from pathlib import Path
 
 import mlflow
 import pytest
 
 from pipeline.errors import StageInputError
 from pipeline.stages import eval as evaluate
-from pipeline.stages import report, sweep, uncertainty
+from pipeline.stages import figures, report, sweep, uncertainty
 from tests.conftest import tracking_uri
 
 
@@ -85,3 +86,18 @@ def test_every_csv_the_pipeline_logged_parses_with_numeric_columns(built):
                     assert all(cell == "" or float(cell) == float(cell) for cell in cells)
             seen.add(item.path)
     assert {"table1.csv", "flights.csv", "sweep_summary.csv", "uncertainty.csv"} <= seen
+
+
+def test_figures_come_from_the_latest_runs(built, tmp_path):
+    with tracking_uri(built["uri"]):
+        written = figures.main([*built["overrides"], f"report.figures={tmp_path / 'docs'}"])
+    names = sorted(Path(path).name for path in written)
+    assert names == sorted(name for name, *_ in figures.FIGURES)
+    assert all(Path(path).read_bytes()[:4] == b"\x89PNG" for path in written)
+    assert not list((tmp_path / "docs").glob(".*.tmp"))
+
+
+def test_figures_without_runs_name_the_make_target(mlflow_store, tmp_path):
+    with pytest.raises(StageInputError, match="run `make train-vae SCALE=smoke`"):
+        figures.main(["scale=smoke", f"report.figures={tmp_path / 'docs'}"])
+    assert not list((tmp_path / "docs").glob("*.png"))
