@@ -7,7 +7,6 @@ distribution as encoding the images per batch, without the encoder's cost (see m
 
 from __future__ import annotations
 
-import time
 from typing import Any
 
 import lightning as L
@@ -42,12 +41,10 @@ class PolicyModule(L.LightningModule):
             self.net = PolicyEnsemble(
                 policy["members"], latent_dim, policy["hidden"], outputs, policy["var_floor"]
             )
-        self._epoch_start, self._epoch_samples = 0.0, 0
 
     def training_step(self, batch, batch_idx: int) -> torch.Tensor:
         mu, logvar, target = batch
         z = sample_latent(mu, logvar)
-        self._epoch_samples += len(z)
         if self.kind == "bc":
             loss = F.mse_loss(self.net(z), target)
         else:
@@ -59,13 +56,6 @@ class PolicyModule(L.LightningModule):
             loss = per_sample.mean(dim=1).sum()  # summed over members: each learns at its own rate
         self.log("train_loss", loss, prog_bar=True, on_step=False, on_epoch=True)
         return loss
-
-    def on_train_epoch_start(self) -> None:
-        self._epoch_start, self._epoch_samples = time.perf_counter(), 0
-
-    def on_train_epoch_end(self) -> None:
-        seconds = time.perf_counter() - self._epoch_start
-        self.log("train_samples_per_s", self._epoch_samples / max(seconds, 1e-9))
 
     def validation_step(self, batch, batch_idx: int) -> None:
         mu, logvar, target = batch

@@ -192,7 +192,13 @@ def train_policy(
         for path, digest in datasets:
             tracking.log_dataset(path, digest, "training")
         best, final = session.fit(
-            module, monitor, epochs, seed, train_dataloaders=train, val_dataloaders=val
+            module,
+            monitor,
+            epochs,
+            seed,
+            "train_samples_per_s",
+            train_dataloaders=train,
+            val_dataloaders=val,
         )
         payload = {
             "kind": kind,

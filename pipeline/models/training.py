@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import os
 import shutil
+import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -39,6 +40,24 @@ class EpochSeed(L.Callback):
 
     def on_train_epoch_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         torch.manual_seed(derive_seed(self.seed, "epoch", trainer.current_epoch))
+
+
+class Throughput(L.Callback):
+    """Logs `metric`: training samples (the first tensor of each batch) per wall second of
+    each epoch."""
+
+    def __init__(self, metric: str):
+        self.metric, self.start, self.samples = metric, 0.0, 0
+
+    def on_train_epoch_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        self.start, self.samples = time.perf_counter(), 0
+
+    def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx: int) -> None:
+        self.samples += len(batch[0])
+
+    def on_train_epoch_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        seconds = max(time.perf_counter() - self.start, 1e-9)
+        pl_module.log(self.metric, self.samples / seconds)
 
 
 RUN_FILE = "mlflow_run_id"  # beside a training's checkpoints: the run they belong to
@@ -108,12 +127,14 @@ class TrainingRun:
         monitor: str,
         epochs: int,
         seed: int,
+        throughput: str,
         precision: Any = "32-true",  # a Lightning precision name (choices.Precision)
         **data: Any,
     ) -> tuple[Module, dict[str, float]]:
         """Train `module` (from the resume point, if any), logging to this run; returns the
         module with the weights of its best epoch (lowest `monitor`, on the CPU) and the last
-        epoch's metrics. `data` goes to `Trainer.fit` (dataloaders or a datamodule)."""
+        epoch's metrics, with samples per second as metric `throughput`. `data` goes to
+        `Trainer.fit` (dataloaders or a datamodule)."""
         logger = MLFlowLogger(
             experiment_name=self.cfg.tracking.experiment,
             tracking_uri=tracking.tracking_uri(self.cfg),
@@ -128,7 +149,7 @@ class TrainingRun:
             devices=1,
             precision=precision,
             logger=logger,
-            callbacks=[best, EpochSeed(seed)],
+            callbacks=[best, EpochSeed(seed), Throughput(throughput)],
             log_every_n_steps=50,
             enable_model_summary=False,
             default_root_dir=str(self.ckpt_dir),

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import time
 from typing import Any
 
 import lightning as L
@@ -53,7 +52,6 @@ class CMVAEModule(L.LightningModule):
         self.gate_norm = RangeNormaliser.from_cfg(gate_ranges)
         self.beta, self.gate_weight, self.lr = vae["beta"], vae["gate_weight"], vae["lr"]
         self.channels_last = vae["channels_last"]
-        self._epoch_start, self._epoch_images = 0.0, 0
 
     def _prepare(self, batch) -> tuple[torch.Tensor, torch.Tensor]:
         images, gate = batch
@@ -65,16 +63,8 @@ class CMVAEModule(L.LightningModule):
     def training_step(self, batch, batch_idx: int) -> torch.Tensor:
         x, gate = self._prepare(batch)
         losses = vae_loss(self.model(x), x, gate, self.beta, self.gate_weight)
-        self._epoch_images += len(x)
         self.log("train_loss", losses["loss"], prog_bar=True, on_step=False, on_epoch=True)
         return losses["loss"]
-
-    def on_train_epoch_start(self) -> None:
-        self._epoch_start, self._epoch_images = time.perf_counter(), 0
-
-    def on_train_epoch_end(self) -> None:
-        seconds = time.perf_counter() - self._epoch_start
-        self.log("train_img_per_s", self._epoch_images / max(seconds, 1e-9))
 
     def validation_step(self, batch, batch_idx: int) -> None:
         x, gate = self._prepare(batch)

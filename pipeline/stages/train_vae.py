@@ -128,7 +128,13 @@ def main(overrides: list[str]) -> str:
         for path, kind in sources:
             tracking.log_dataset(path, hashes[kind], "training")
         best, final = session.fit(
-            module, "val_loss", vae["epochs"], vae["seed"], precision, datamodule=data
+            module,
+            "val_loss",
+            vae["epochs"],
+            vae["seed"],
+            "train_img_per_s",
+            precision,
+            datamodule=data,
         )
         payload = {
             "kind": "cmvae",
