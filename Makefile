@@ -78,8 +78,8 @@ lint: setup ## ruff (lint rules, formatting) and mypy (types of pipeline/, setti
 	$(PY) -m ruff format --check pipeline tests benchmarks
 	$(PY) -m mypy
 
-test-fast: setup ## the test suite without the fault-injection tests (pytest -m "not faults")
-	$(PY) -m pytest -q -m "not faults" $(PYTEST_ARGS)
+test-fast: setup ## the unit tests only, about a minute (pytest -m "not slow and not faults")
+	$(PY) -m pytest -q -m "not slow and not faults" $(PYTEST_ARGS)
 
 clean-data: ## remove datasets/$(SCALE)
 	rm -rf datasets/$(SCALE)

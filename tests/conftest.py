@@ -15,6 +15,16 @@ from pipeline.config import as_dict, load_config
 os.environ.setdefault("MLFLOW_SYSTEM_METRICS_SAMPLING_INTERVAL", "1")
 
 
+# A test that needs one of these runs real stages at smoke scale: marked slow (make test-fast).
+STAGE_FIXTURES = {"smoke_data", "smoke_models", "mlflow_store"}
+
+
+def pytest_collection_modifyitems(config, items) -> None:
+    for item in items:
+        if STAGE_FIXTURES & set(getattr(item, "fixturenames", ())):
+            item.add_marker(pytest.mark.slow)
+
+
 @pytest.fixture
 def cfg():
     return load_config(["scale=smoke"])

@@ -1,5 +1,6 @@
 import functools
 
+import pytest
 import torch
 from tensordict import TensorDict
 from torchrl.envs import ParallelEnv, check_env_specs
@@ -8,6 +9,7 @@ from pipeline.sim.env import DroneRacingEnv, expert_policy
 from pipeline.sim.rollout import fly
 
 
+@pytest.mark.slow
 def test_check_env_specs(plain):
     env = DroneRacingEnv(plain, 1.0, 2.0)
     try:
@@ -38,6 +40,7 @@ def test_reset_with_seeds_is_reproducible(plain):
     assert torch.equal(a["next", "pixels"], b["next", "pixels"])
 
 
+@pytest.mark.slow
 def test_parallel_env_runs(plain):
     env = ParallelEnv(2, functools.partial(DroneRacingEnv, plain, 1.0, 2.0))
     try:

@@ -4,6 +4,8 @@ import sys
 
 import pytest
 
+pytestmark = pytest.mark.slow  # each test runs the fly stage in a subprocess
+
 
 def test_fly_prints_json_lines_and_a_summary(tmp_path):
     plot = tmp_path / "flights.png"
