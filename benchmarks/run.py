@@ -13,7 +13,7 @@ from pathlib import Path
 import mlflow
 from omegaconf import OmegaConf
 
-from benchmarks import collect_speed, policy_speed, response, training_speed
+from benchmarks import collect_speed, dataset_speed, policy_speed, response, training_speed
 from pipeline import cli, tables, tracking
 from pipeline.config import as_dict, load_config
 
@@ -28,6 +28,7 @@ GOALS = {  # metric: (goal, higher is better)
     "ui5_vs_ui1": (1.2, False),
     "head_naive_vs_batched_ui5": (10.0, True),
     "step_vy_rise63_stock_vs_tuned": (2.0, True),
+    "digest_recomputed_vs_stored": (10.0, True),
 }
 
 
@@ -48,6 +49,7 @@ def main(overrides: list[str]) -> dict[str, float]:
     with tracking.stage_run(cfg, "bench"):
         results = response.run(plain)
         results.update(collect_speed.run(plain))
+        results.update(dataset_speed.run())
         results.update(
             training_speed.vae(
                 OmegaConf.to_container(cfg.vae), OmegaConf.to_container(cfg.normalisation.gate_pose)

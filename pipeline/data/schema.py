@@ -26,7 +26,8 @@ from pipeline.errors import StageInputError
 
 SCHEMA_VERSION = 2  # 2: stored content hash, Fletcher-32 chunk checksums
 RECOLLECT = "collect it again (make collect ... ARGS=force=true)"
-IMAGE_CHUNK = 1  # one image per chunk: cheap shuffled reads
+IMAGE_CHUNK = 1  # images per chunk: cheap shuffled reads, and whole-column reads as fast as
+# with 64 per chunk, writes faster (make bench: benchmarks/dataset_speed.py)
 COMPRESSION = "gzip"
 COMPRESSION_LEVEL = 1
 
@@ -69,14 +70,19 @@ class DatasetWriter:
     """
 
     def __init__(
-        self, path: Path, kind: str, image_size: tuple[int, int], attrs: Mapping[str, Any]
+        self,
+        path: Path,
+        kind: str,
+        image_size: tuple[int, int],
+        attrs: Mapping[str, Any],
+        image_chunk: int = IMAGE_CHUNK,
     ):
         if kind not in COLUMNS:
             raise DatasetError(f"unknown dataset kind {kind!r}; expected one of {list(COLUMNS)}")
         self.path, self.kind, self.image_size = Path(path), kind, tuple(image_size)
         self.tmp_path = self.path.with_name(self.path.name + ".tmp")
         self.attrs = dict(attrs)
-        self.count = 0
+        self.count, self.image_chunk = 0, image_chunk
         self.hashers = {name: hashlib.sha256() for name in COLUMNS[kind]}
 
     def __enter__(self) -> DatasetWriter:
@@ -84,7 +90,7 @@ class DatasetWriter:
         self.file = h5py.File(self.tmp_path, "w", track_order=True)
         for name, (dtype, _) in COLUMNS[self.kind].items():
             shape = _column_shape(self.kind, name, self.image_size)
-            chunks = (IMAGE_CHUNK, *shape) if name == "images" else (4096, *shape)
+            chunks = (self.image_chunk, *shape) if name == "images" else (4096, *shape)
             self.file.create_dataset(
                 name,
                 shape=(0, *shape),
