@@ -47,9 +47,9 @@ def read_whole(path: Path) -> None:
         file["images"][:]
 
 
-def timed(fn) -> float:
+def timed(fn, *args) -> float:
     start = time.perf_counter()
-    fn()
+    fn(*args)
     return time.perf_counter() - start
 
 
@@ -62,12 +62,12 @@ def run(count: int = 4000, size: int = 64, repeats: int = 3) -> dict[str, float]
             for _ in range(repeats):
                 writes.append(write(path, images, chunk))
 
-                reads.append(timed(lambda: read_whole(path)))
+                reads.append(timed(read_whole, path))
             out[f"h5_chunk{chunk}_write_s"] = statistics.median(writes)
             out[f"h5_chunk{chunk}_read_whole_s"] = statistics.median(reads)
             out[f"h5_chunk{chunk}_mb"] = path.stat().st_size / 1e6
-        stored = statistics.median(timed(lambda: content_hash(path)) for _ in range(repeats))
-        recomputed = statistics.median(timed(lambda: verify(path)) for _ in range(repeats))
+        stored = statistics.median(timed(content_hash, path) for _ in range(repeats))
+        recomputed = statistics.median(timed(verify, path) for _ in range(repeats))
     first, last = CHUNKS
     out["h5_read_whole_chunk1_vs_chunk64"] = (
         out[f"h5_chunk{first}_read_whole_s"] / out[f"h5_chunk{last}_read_whole_s"]
