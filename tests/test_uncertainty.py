@@ -93,7 +93,10 @@ def test_missing_heldout_set_names_make_collect(smoke_models, tmp_path, mlflow_s
 @pytest.mark.parametrize(
     "override,match",
     [
-        ("uncertainty.propagations=[mc,magic]", "uncertainty.propagations takes a list of mc, unscented, mean"),
+        (
+            "uncertainty.propagations=[mc,magic]",
+            "uncertainty.propagations takes a list of mc, unscented, mean",
+        ),
         ("uncertainty.members=7", "in 1..5"),
         ("uncertainty.batch=0", "at least 1"),
     ],
