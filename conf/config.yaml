@@ -2,6 +2,7 @@
 # resize every other group. Override anything from the command line, e.g.
 #   python -m pipeline.stages.collect scale=smoke collect.seed=3
 defaults:
+  - base_config          # the schema: pipeline/schema.py
   - sim: pyflyt
   - track: circle
   - expert: pursuit

@@ -1,5 +1,11 @@
-"""Every setting with a fixed set of values, in one place: the config checks them when it loads
-(`pipeline.config.CHOICES`) and the code that acts on them takes its names from here."""
+"""Every setting with a fixed set of values, in one place: the config schema
+(`pipeline.schema`) types those settings with these enums, so an unknown choice fails when the
+config loads, and the code that acts on them takes its names from here.
+
+OmegaConf matches a YAML string to an enum member by the member's *name*, so each name is the
+value a user writes (`vae.decoder: light`), lower-case, and the members compare equal to those
+strings (StrEnum).
+"""
 
 from __future__ import annotations
 
@@ -7,46 +13,52 @@ from enum import StrEnum
 
 
 class Decoder(StrEnum):
-    LIGHT = "light"
-    REFERENCE = "reference"  # Bonatti et al.'s decoder, ~3x slower to train on a CPU
+    light = "light"
+    reference = "reference"  # Bonatti et al.'s decoder, ~3x slower to train on a CPU
 
 
 class GateHead(StrEnum):
-    UNCONSTRAINED = "unconstrained"
-    CONSTRAINED = "constrained"  # the first four latent dims are the gate pose (Bonatti et al.)
+    unconstrained = "unconstrained"
+    constrained = "constrained"  # the first four latent dims are the gate pose (Bonatti et al.)
 
 
-class Precision(StrEnum):
-    AUTO = "auto"  # bf16-mixed where the hardware has bf16, else 32-true
-    FP32 = "32-true"
-    BF16_MIXED = "bf16-mixed"
-    FP16_MIXED = "16-mixed"
+# Lightning precision names are not identifiers ("32-true"), hence the functional form:
+# "auto" is bf16-mixed where the hardware has bf16, else 32-true.
+Precision = StrEnum(
+    "Precision",
+    [
+        ("auto", "auto"),
+        ("32-true", "32-true"),
+        ("bf16-mixed", "bf16-mixed"),
+        ("16-mixed", "16-mixed"),
+    ],
+)
 
 
 class PolicyKind(StrEnum):
-    BC = "bc"
-    ENSEMBLE = "ensemble"
+    bc = "bc"
+    ensemble = "ensemble"
 
 
 class PolicyInput(StrEnum):
-    LATENT = "latent"  # z ~ q(z|x): the paper
-    GATE_POSE = "gate_pose"  # the true next-gate pose: privileged
-    VELOCITY = "velocity"  # the drone's velocity in its heading frame
+    latent = "latent"  # z ~ q(z|x): the paper
+    gate_pose = "gate_pose"  # the true next-gate pose: privileged
+    velocity = "velocity"  # the drone's velocity in its heading frame
 
 
 class Propagation(StrEnum):
-    MC = "mc"  # the paper's N latent samples
-    UNSCENTED = "unscented"  # 2d+1 sigma points
-    MEAN = "mean"  # z = mu only
+    mc = "mc"  # the paper's N latent samples
+    unscented = "unscented"  # 2d+1 sigma points
+    mean = "mean"  # z = mu only
 
 
 class Action(StrEnum):
-    MEAN = "mean"  # the paper: the mixture mean
-    MODE = "mode"  # the densest mode of the mixture
+    mean = "mean"  # the paper: the mixture mean
+    mode = "mode"  # the densest mode of the mixture
 
 
 class Pilot(StrEnum):
-    EXPERT = "expert"
+    expert = "expert"
 
 
 def values(choice: type[StrEnum]) -> tuple[str, ...]:

@@ -516,37 +516,12 @@ def model_specs(cfg: DictConfig) -> dict[str, ModelSpec]:
 
 
 def validate(cfg: DictConfig) -> None:
-    """Eval's cross-field and range checks (choices are checked when the config loads)."""
-    if cfg.eval.samples < 1:
-        raise ConfigError(f"eval.samples must be at least 1, got {cfg.eval.samples}")
-    if not 1 <= cfg.eval.members <= cfg.policy.members:
-        raise ConfigError(
-            f"eval.members must be in 1..{cfg.policy.members} (trained members), "
-            f"got {cfg.eval.members}"
-        )
-    if cfg.eval.failure_window_s <= 0:
-        raise ConfigError(
-            f"eval.failure_window_s must be positive, got {cfg.eval.failure_window_s}"
-        )
+    """Model names and worlds (ranges and choices: pipeline.schema.Eval, at config load)."""
     names = [EXPERT, *paper_models(1), *ladder_models(1), "BCE"]
     for pair in to_python(cfg.eval.comparisons):
-        if not (isinstance(pair, list) and len(pair) == 2 and set(pair) <= set(names)):
-            raise ConfigError(
-                f"eval.comparisons holds [model, model] pairs of {names}, got {pair!r}"
-            )
-    for key in ("tracks", "trials", "workers"):
-        if cfg.eval[key] < 1:
-            raise ConfigError(f"eval.{key} must be at least 1, got {cfg.eval[key]}")
+        if not set(pair) <= set(names):
+            raise ConfigError(f"eval.comparisons holds pairs of {names}, got {pair!r}")
     levels = to_python(cfg.eval.levels)
-    if not levels:
-        raise ConfigError("eval.levels is empty; give [[radius_noise, height_noise], ...]")
-    for level in levels:
-        if not (
-            isinstance(level, list)
-            and len(level) == 2
-            and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in level)
-        ):
-            raise ConfigError(f"a noise level must be two non-negative numbers, got {level!r}")
     try:
         check_world(as_dict(cfg), [tuple(level) for level in levels])
     except (ValueError, TypeError) as error:

@@ -6,6 +6,9 @@ real config. Errors in the overrides become one-line `ConfigError`s before any w
 
 from __future__ import annotations
 
+import dataclasses
+import enum
+import typing
 from pathlib import Path
 from typing import Any
 
@@ -14,7 +17,7 @@ from hydra.errors import HydraException
 from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
-from pipeline import choices
+from pipeline import schema
 from pipeline.errors import ConfigError
 
 PROJECT_ROOT = Path(__file__).resolve().parent.parent
@@ -38,140 +41,118 @@ def _check_group_choices(overrides: list[str]) -> None:
 
 def _compose(overrides: list[str]) -> DictConfig:
     _check_group_choices(overrides)
+    schema.register()
     try:
         with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
             cfg = compose(config_name="config", overrides=overrides)
         OmegaConf.resolve(cfg)
     except (HydraException, OmegaConfBaseException) as error:
-        first = str(error).strip().splitlines()[0]
-        hint = " (no such key)" if first.startswith("Could not override") else ""
-        if first.startswith("Ambiguous value"):
-            hint = " (a comma list is a sweep: python -m pipeline.sweep --param key=v1,v2)"
-        raise ConfigError(f"bad config override: {first}{hint}; keys and defaults: conf/") from None
+        raise ConfigError(_one_line(error)) from None
     return cfg
 
 
-# Tables whose keys are the user's (PyFlyt gain overrides by loop and term; null = stock): the
-# code that reads them checks them.
-OPEN_SECTIONS = ("sim.controller",)
+def _one_line(error: BaseException) -> str:
+    """Hydra's refusal (often an OmegaConf error wrapped in a composition error) as one line
+    that names the key and says what it takes, from the schema."""
+    cause = error
+    while cause.__cause__ is not None and not getattr(cause, "full_key", None):
+        cause = cause.__cause__
+    key = getattr(cause, "full_key", None) or ""
+    first = str(cause).strip().splitlines()[0]
+    if isinstance(cause, OmegaConfBaseException) and key:
+        key, _, index = key.partition("[")  # sim.command.low[0]: an element of a list
+        wanted = expected(key)
+        value = getattr(cause, "value", None)
+        shown = f", got {_plain(value)!r}" if value is not None else ""
+        if index:
+            shown += f" at [{index}"
+        if "not in struct" in first or "not found" in first.lower() or wanted is None:
+            return f"unknown config key {key}; keys and defaults: conf/"
+        if "does not support deletion" in first or "Missing mandatory value" in first:
+            return f"config key {key} cannot be removed; every key is required (conf/)"
+        if "not Optional" in first:
+            return f"{key} must not be null; it takes {wanted} (conf/)"
+        return f"{key} takes {wanted}{shown} (see conf/)"
+    first = str(error).strip().splitlines()[0]
+    if first.startswith("Could not override") or "not in struct" in first:
+        name = first.split("'")[1] if "'" in first else first
+        return f"unknown config key {name}; keys and defaults: conf/"
+    if first.startswith("Could not append to config"):
+        name = first.split("'")[1] if "'" in first else first
+        return f"unknown config key {name}; keys and defaults: conf/"
+    if first.startswith("Ambiguous value"):
+        return (
+            f"bad config override: {first} (a comma list is a sweep: "
+            "python -m pipeline.sweep --param key=v1,v2)"
+        )
+    return f"bad config override: {first}; keys and defaults: conf/"
 
 
-def _leaves(node, prefix: str = "") -> dict[str, object]:
-    """Every value of a config by dotted key; lists are values, mappings are walked."""
-    out: dict[str, object] = {}
-    if OmegaConf.is_dict(node) and not any(prefix == f"{s}." for s in OPEN_SECTIONS):
-        for key in node:
-            out.update(_leaves(node[key], f"{prefix}{key}."))
-    else:
-        out[prefix[:-1]] = node
-    return out
+def _refuse_added_keys(node: DictConfig, hint: Any, prefix: str = "") -> None:
+    """`+key=value` adds a key past the schema (Hydra opens the struct flag to add it)."""
+    fields = typing.get_type_hints(hint)
+    for key in map(str, node):
+        name = f"{prefix}{key}"
+        if key not in fields:
+            raise ConfigError(f"unknown config key {name}; keys and defaults: conf/")
+        if dataclasses.is_dataclass(fields[key]) and OmegaConf.is_dict(node[key]):
+            _refuse_added_keys(node[key], fields[key], f"{name}.")
 
 
-def _check_against_defaults(cfg: DictConfig, overrides: list[str]) -> None:
-    """The composed defaults are the schema: every key stays, no key is added, no value
-    becomes null unless its default is, and each value keeps its default's type (lists element
-    by element; ints may stand for floats). One `ConfigError` naming the key otherwise."""
-    groups = {p.name for p in CONF_DIR.iterdir() if p.is_dir()}
-    choices = [o for o in overrides if o.split("=", 1)[0] in groups]
-    if len(choices) == len(overrides):
-        return  # only group choices: the defaults themselves
-    base, found = _leaves(_compose(choices)), _leaves(cfg)
-    for key in sorted(found.keys() - base.keys()):
-        if any(b.startswith(key + ".") for b in base):
-            raise ConfigError(f"{key} is a section of settings, not a value; see conf/")
-        raise ConfigError(f"unknown config key {key}; keys and defaults: conf/")
-    for key, old in base.items():
-        if key not in found:
-            raise ConfigError(f"config key {key} was removed; every key is required (conf/)")
-        new = found[key]
-        if old is None:
-            if new is not None and not isinstance(new, str) and key not in OPEN_SECTIONS:
-                raise ConfigError(
-                    f"{key} takes a run id or path (a string) or null, got {new!r}; "
-                    f"quote a value that looks like a number: {key}=\"'...'\""
-                )
-        elif new is None and key not in OPEN_SECTIONS:
-            raise ConfigError(f"{key} must not be null; it takes {article(type_name(old))} (conf/)")
-        elif new is not None and not _same_shape(old, new):
-            shown = OmegaConf.to_container(new) if OmegaConf.is_list(new) else new
-            raise ConfigError(
-                f"{key} takes {article(describe_shape(old))}, got {shown!r} (see conf/)"
-            )
+def _plain(value: Any) -> Any:
+    return OmegaConf.to_container(value) if OmegaConf.is_config(value) else value
 
 
-def _same_shape(old, new) -> bool:
-    """`new` has the type of `old`; lists element by element, against old's first element."""
-    if OmegaConf.is_list(old) or OmegaConf.is_list(new):
-        if not (OmegaConf.is_list(old) and OmegaConf.is_list(new)):
-            return False
-        return len(old) == 0 or all(_same_shape(old[0], item) for item in new)
-    if OmegaConf.is_dict(old) or OmegaConf.is_dict(new):
-        return OmegaConf.is_dict(old) and OmegaConf.is_dict(new)
-    if old is None or new is None:
-        return old is None and new is None
-    if isinstance(old, bool) or isinstance(new, bool):
-        return isinstance(old, bool) and isinstance(new, bool)
-    if isinstance(old, float):
-        return isinstance(new, (int, float))
-    return isinstance(new, type(old))
+def expected(key: str) -> str | None:
+    """What the schema says `key` takes ('an int', 'a list of float', 'one of mc, mean'), or
+    None where the schema has no such key."""
+    hint: Any = schema.Config
+    for part in key.split("."):
+        if not dataclasses.is_dataclass(hint):
+            return "a value" if _origin(hint) is dict else None
+        hints = typing.get_type_hints(hint)
+        if part not in hints:
+            return None
+        hint = hints[part]
+    return article(_describe(hint))
 
 
-def type_name(value) -> str:
-    if OmegaConf.is_list(value):
-        return "list"
-    return type(value).__name__
+def _origin(hint: Any) -> Any:
+    return typing.get_origin(hint)
+
+
+def _describe(hint: Any) -> str:
+    args = [a for a in typing.get_args(hint) if a is not type(None)]
+    if _origin(hint) is typing.Union:
+        return _describe(args[0])
+    if _origin(hint) is list:
+        return f"list of {_describe(args[0])}"
+    if _origin(hint) is dict:
+        return "mapping"
+    if isinstance(hint, type) and issubclass(hint, enum.Enum):
+        return f"one of {', '.join(m.value for m in hint)}"
+    if dataclasses.is_dataclass(hint):
+        return "section of settings"
+    return getattr(hint, "__name__", str(hint))
 
 
 def article(noun: str) -> str:
+    if noun.startswith("one of"):
+        return noun
+    if noun.startswith("list of one of"):
+        return "a list of " + noun.removeprefix("list of one of ")
     return ("an " if noun[0] in "aeiou" else "a ") + noun
 
 
-def describe_shape(value) -> str:
-    """'float', 'list of float', 'list of list of float' ..."""
-    if OmegaConf.is_list(value):
-        return "list" + (f" of {describe_shape(value[0])}" if len(value) else "")
-    return type_name(value)
-
-
-# Settings with a fixed set of values (a list setting: each of its elements).
-CHOICES: dict[str, type[choices.StrEnum]] = {
-    "vae.decoder": choices.Decoder,
-    "vae.gate_head": choices.GateHead,
-    "vae.precision": choices.Precision,
-    "policy.kinds": choices.PolicyKind,
-    "policy.inputs": choices.PolicyInput,
-    "policy.propagation": choices.Propagation,
-    "policy.action": choices.Action,
-    "uncertainty.propagations": choices.Propagation,
-    "fly.pilot": choices.Pilot,
-}
-# [low, high] settings: low < high.
-INTERVALS = ("collect.perception.distance", "collect.perception.height")
-
-
-def _check_values(cfg: DictConfig) -> None:
-    """Choices and intervals, one `ConfigError` naming the key and what it takes."""
-    for key, choice in CHOICES.items():
-        value = OmegaConf.select(cfg, key)
-        chosen = list(value) if OmegaConf.is_list(value) else [value]
-        accepted = choices.values(choice)
-        if not chosen or any(item not in accepted for item in chosen):
-            shown = OmegaConf.to_container(value) if OmegaConf.is_list(value) else value
-            what = "a list of" if OmegaConf.is_list(value) else "one of"
-            raise ConfigError(f"{key} takes {what} {', '.join(accepted)}; got {shown!r}")
-        if len(set(chosen)) != len(chosen):
-            raise ConfigError(f"{key} names a value twice: {OmegaConf.to_container(value)!r}")
-    for key in INTERVALS:
-        value = list(OmegaConf.select(cfg, key))
-        if len(value) != 2 or not value[0] < value[1]:
-            raise ConfigError(f"{key} is an interval [low, high] with low < high; got {value!r}")
-
-
 def load_config(overrides: list[str] | tuple[str, ...] = ()) -> DictConfig:
-    overrides = list(overrides)
-    cfg = _compose(overrides)
-    _check_against_defaults(cfg, overrides)
-    _check_values(cfg)
+    """The composed config, after the schema's type checks (while Hydra composes) and its
+    range and cross-field checks (each group's `__post_init__`)."""
+    cfg = _compose(list(overrides))
+    _refuse_added_keys(cfg, schema.Config)
+    try:
+        OmegaConf.to_object(cfg)
+    except OmegaConfBaseException as error:
+        raise ConfigError(_one_line(error)) from None
     OmegaConf.set_struct(cfg, True)
     return cfg
 
@@ -193,17 +174,6 @@ def ensure_writable_dir(path: Path) -> Path:
     return path
 
 
-def require_positive(section: DictConfig, prefix: str, keys: tuple[str, ...]) -> None:
-    for key in keys:
-        if section[key] < 1:
-            raise ConfigError(f"{prefix}.{key} must be at least 1, got {section[key]}")
-
-
-def require_fraction(value: float, name: str) -> None:
-    if not 0.0 < value < 1.0:
-        raise ConfigError(f"{name} must be in (0, 1), got {value}")
-
-
 def as_dict(cfg: DictConfig) -> dict[str, Any]:
     """Plain, picklable copy of the resolved config (for worker processes)."""
     return to_python(cfg)
@@ -212,4 +182,6 @@ def as_dict(cfg: DictConfig) -> dict[str, Any]:
 def to_python(node: Any) -> Any:
     """A config section as plain dicts, lists and scalars: how code that indexes settings or
     hashes them reads the config (its schema was checked when it loaded). Scalars pass through."""
-    return OmegaConf.to_container(node, resolve=True) if OmegaConf.is_config(node) else node
+    if not OmegaConf.is_config(node):
+        return node
+    return OmegaConf.to_container(node, resolve=True, enum_to_str=True)  # names are the values

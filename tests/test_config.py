@@ -1,9 +1,13 @@
+import dataclasses
+import typing
+
 import mlflow
 import pytest
 from omegaconf import OmegaConf
 
-from pipeline import tracking
-from pipeline.config import ConfigError, load_config
+from pipeline import schema, tracking
+from pipeline.choices import Decoder
+from pipeline.config import ConfigError, load_config, to_python
 
 
 def test_scales_compose():
@@ -22,17 +26,19 @@ def test_scales_compose():
         ("force=maybe", "takes a bool"),
         ("sim.command.low=3", "takes a list"),
         ("sim.command.low=[a,b,c,d]", "takes a list of float"),
-        ("eval.levels=[[a,2]]", "list of list of float"),
-        ("track.nope=1", "no such key"),
+        (
+            "eval.levels=[[a,2]]",
+            r"eval.levels takes \[radius_noise, height_noise\] pairs of numbers",
+        ),
+        ("track.nope=1", "unknown config key track.nope"),
         ("+foo=1", "unknown config key foo"),
-        ("~collect.seed", "collect.seed was removed"),
+        ("~collect.seed", "collect.seed cannot be removed"),
         ("collect.seed=null", "collect.seed must not be null"),
         ("eval.samples=null", "eval.samples must not be null"),
         ("track.radius_noise=null", "must not be null"),
-        ("vae_run_id=123", "run id or path"),
         ("scale=huge", "scale is a config group, one of default, paper, smoke"),
         ("track=[1,2]", "track is a config group"),
-        ("vae.decoder=heavy", "vae.decoder takes one of light, reference; got 'heavy'"),
+        ("vae.decoder=heavy", "vae.decoder takes one of light, reference, got 'heavy'"),
         ("vae.gate_head=x", "vae.gate_head takes one of unconstrained, constrained"),
         ("policy.propagation=foo", "policy.propagation takes one of mc, unscented, mean"),
         ("policy.action=x", "policy.action takes one of mean, mode"),
@@ -41,6 +47,14 @@ def test_scales_compose():
         ("policy.inputs=[latent,pose]", "policy.inputs takes a list of latent, gate_pose"),
         ("uncertainty.propagations=[mc,foo]", "uncertainty.propagations takes a list of mc"),
         ("collect.perception.distance=[8,0.5]", r"distance is an interval \[low, high\]"),
+        ("+collect.foo=2", "unknown config key collect.foo"),
+        ("sim.command.low=[1,2,x,4]", r"sim.command.low takes a list of float, got 'x' at \[2\]"),
+        ("vae.precision=64", "vae.precision takes one of auto, 32-true, bf16-mixed, 16-mixed"),
+        ("policy.inputs=[]", "policy.inputs must name at least one"),
+        ("eval.members=9", r"eval.members must be in 1..5 \(trained members\)"),
+        ("study.tracks=1", "study.tracks must be at least 2"),
+        ("study.seeds=[0,0]", "study.seeds names a value twice"),
+        ("vae.val_fraction=1.5", r"vae.val_fraction must be in \(0, 1\)"),
     ],
 )
 def test_bad_overrides(override, match):
@@ -55,6 +69,33 @@ def test_bad_overrides(override, match):
 )
 def test_nullable_and_list_values_accepted(override):
     load_config(["scale=smoke", override])
+
+
+def test_a_run_id_is_a_string():
+    """The issue's `vae_run_id=123` no longer becomes an int: the schema types it str."""
+    assert load_config(["vae_run_id=123"]).vae_run_id == "123"
+
+
+def test_choices_are_the_enums_and_plain_strings_downstream():
+    cfg = load_config(["scale=smoke", "vae.decoder=reference", "vae.precision=bf16-mixed"])
+    assert cfg.vae.decoder is Decoder.reference and cfg.vae.decoder == "reference"
+    plain = to_python(cfg)
+    assert type(plain["vae"]["decoder"]) is str and plain["vae"]["precision"] == "bf16-mixed"
+    assert plain["policy"]["inputs"] == ["latent"] and type(plain["policy"]["inputs"][0]) is str
+
+
+def test_the_schema_covers_every_key_of_conf():
+    """Every key of the composed YAML has a schema field and the other way round."""
+    plain = to_python(load_config())
+
+    def walk(node, hint, prefix=""):
+        fields = typing.get_type_hints(hint)
+        assert set(node) == set(fields), prefix
+        for key, value in node.items():
+            if dataclasses.is_dataclass(fields[key]):
+                walk(value, fields[key], f"{prefix}{key}.")
+
+    walk(plain, schema.Config)
 
 
 def test_int_may_stand_for_float():

@@ -121,7 +121,7 @@ class ConstrainedGateHead(nn.Module):
         return torch.cat([head(z[:, k : k + 1]) for k, head in enumerate(self.heads)], dim=-1)
 
 
-DECODERS = {Decoder.REFERENCE: ReferenceDecoder, Decoder.LIGHT: LightDecoder}
+DECODERS = {Decoder.reference: ReferenceDecoder, Decoder.light: LightDecoder}
 GATE_HEADS = values(GateHead)
 
 

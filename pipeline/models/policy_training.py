@@ -15,7 +15,7 @@ from omegaconf import DictConfig
 from torch.utils.data import DataLoader, TensorDataset
 
 from pipeline import tracking
-from pipeline.config import ConfigError, project_path, require_fraction, require_positive, to_python
+from pipeline.config import ConfigError, project_path, to_python
 from pipeline.data.datamodule import EpochSampler, own_generator
 from pipeline.data.dataset import images_to_tensor
 from pipeline.data.episodes import episode_split, read_policy_files
@@ -39,14 +39,7 @@ from pipeline.sim.geometry import COMMAND_FIELDS, COMMAND_UNITS
 
 def validate(cfg: DictConfig) -> list[Path]:
     """Checks the settings; returns the policy-kind files to train on (policy.datasets)."""
-    policy = cfg.policy
-    require_positive(
-        policy, "policy", ("members", "epochs", "bc_epochs", "batch_size", "encode_batch")
-    )
-    require_fraction(policy.val_fraction, "policy.val_fraction")
-    names = list(policy.datasets)
-    if not names or len(set(names)) != len(names):
-        raise ConfigError(f"policy.datasets must name distinct files, got {names}")
+    names = list(cfg.policy.datasets)  # distinct and non-empty: pipeline.schema.Policy
     camera = cfg.sim.camera
     size, directory = (camera.height, camera.width), project_path(cfg.paths.datasets)
     return [require_dataset(directory, "policy", size, cfg.scale.name, name) for name in names]

@@ -1,4 +1,4 @@
-"""The pipeline's stages, one module per make target, each a short `main(overrides)`.
+r"""The pipeline's stages, one module per make target, each a short `main(overrides)`.
 
     collect --> train-vae --> train-ensemble --> dagger --> eval (+ uncertainty) --> report
                                                      \--> study, sweep (fly eval's models)

@@ -57,35 +57,15 @@ def heldout_levels(plain: dict[str, Any]) -> list[tuple[float, float]]:
 
 
 def validate(cfg: DictConfig) -> None:
-    """Check every value the stage uses before any work starts."""
+    """The world of every track the stage flies, built once before any work (the counts and
+    intervals: pipeline.schema.Collect)."""
     plain = as_dict(cfg)
     spec = plain["collect"]
     try:
-        for level in spec["heldout"]["levels"]:
-            if not (isinstance(level, list) and len(level) == 2):
-                raise ValueError(
-                    "collect.heldout.levels holds [radius_noise, height_noise] pairs, "
-                    f"got {level!r}"
-                )
         levels = [(spec[k]["radius_noise"], spec[k]["height_noise"]) for k in KINDS]
         check_world(plain, levels + [tuple(level) for level in spec["heldout"]["levels"]])
     except (ValueError, TypeError) as error:
         raise ConfigError(str(error)) from None
-    if spec["heldout"]["images"] < 1:
-        raise ConfigError(
-            f"collect.heldout.images must be at least 1, got {spec['heldout']['images']}"
-        )
-    if spec["workers"] < 1:
-        raise ConfigError(f"collect.workers must be at least 1, got {spec['workers']}")
-    for kind in KINDS:
-        if spec[kind]["images"] < 1:
-            raise ConfigError(
-                f"collect.{kind}.images must be at least 1, got {spec[kind]['images']}"
-            )
-    if spec["perception"]["shard_size"] < 1:
-        raise ConfigError("collect.perception.shard_size must be at least 1")
-    if spec["policy"]["laps"] < 1:
-        raise ConfigError("collect.policy.laps must be at least 1")
 
 
 def targets(plain: dict[str, Any]) -> list[Target]:

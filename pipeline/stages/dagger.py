@@ -38,10 +38,8 @@ def aggregate_path(cfg: DictConfig) -> Path:
 
 
 def validate(cfg: DictConfig) -> None:
+    """The pilots (the counts: pipeline.schema.Dagger) and the tracks they fly."""
     spec = cfg.dagger
-    for key in ("rounds", "episodes", "laps"):
-        if spec[key] is None or spec[key] < 1:
-            raise ConfigError(f"dagger.{key} must be at least 1, got {spec[key]}")
     pilots = list(spec.pilots)
     specs = closed_loop.model_specs(load_config([f"eval.models=[{','.join(pilots)}]"]))
     if (

@@ -22,7 +22,7 @@ from pipeline.sim.factory import check_world
 from pipeline.sim.plots import plot_flights
 from pipeline.sim.rollout import Flight, fly
 
-PILOTS: dict[str, Callable[[DictConfig], object]] = {Pilot.EXPERT: lambda cfg: expert_policy()}
+PILOTS: dict[str, Callable[[DictConfig], object]] = {Pilot.expert: lambda cfg: expert_policy()}
 
 
 def main(overrides: list[str]) -> list[Flight]:

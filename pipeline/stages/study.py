@@ -15,33 +15,15 @@ from omegaconf import DictConfig, OmegaConf
 
 from pipeline import cli
 from pipeline.closed_loop import EvalResult, HeadKey, Protocol, evaluate, model_specs, validate
-from pipeline.config import ConfigError, load_config, to_python
+from pipeline.config import load_config, to_python
 from pipeline.models.policy_training import train_policies
 
 
 def validate_study(cfg: DictConfig) -> list[int]:
     """The study's policy seeds, after every check of its settings."""
-    validate(cfg)
+    validate(cfg)  # the study's own ranges: pipeline.schema.Study
     model_specs(cfg)
-    seeds = to_python(cfg.study.seeds)
-    if not isinstance(seeds, list) or not seeds:
-        raise ConfigError(f"study.seeds must be a non-empty list of integers, got {seeds!r}")
-    if not all(isinstance(s, int) and not isinstance(s, bool) for s in seeds):
-        raise ConfigError(f"study.seeds must be integers, got {seeds!r}")
-    if len(set(seeds)) != len(seeds):
-        raise ConfigError(f"study.seeds repeats a seed: {seeds!r}")
-    datasets = to_python(cfg.study.datasets)
-    if not isinstance(datasets, list) or not datasets:
-        raise ConfigError(
-            f"study.datasets must be a non-empty list of dataset names, got {datasets!r}"
-        )
-    if cfg.study.tracks < 2:
-        raise ConfigError(
-            f"study.tracks must be at least 2 (intervals resample tracks), got {cfg.study.tracks}"
-        )
-    if cfg.study.trials < 1:
-        raise ConfigError(f"study.trials must be at least 1, got {cfg.study.trials}")
-    return seeds
+    return list(to_python(cfg.study.seeds))
 
 
 def main(overrides: list[str]) -> EvalResult:

@@ -20,14 +20,7 @@ import torch
 from omegaconf import DictConfig
 
 from pipeline import cli, tracking
-from pipeline.config import (
-    ConfigError,
-    load_config,
-    project_path,
-    require_fraction,
-    require_positive,
-    to_python,
-)
+from pipeline.config import ConfigError, load_config, project_path, to_python
 from pipeline.data.datamodule import InMemoryDataModule
 from pipeline.data.dataset import images_to_tensor
 from pipeline.data.schema import (
@@ -61,8 +54,6 @@ def validate(cfg: DictConfig) -> list[tuple[Path, str]]:
         CMVAE(vae.latent_dim, vae.decoder, vae.gate_head)
     except ValueError as error:
         raise ConfigError(str(error)) from None
-    require_positive(vae, "vae", ("epochs", "batch_size"))
-    require_fraction(vae.val_fraction, "vae.val_fraction")
     camera = cfg.sim.camera
     kinds = ["perception", "policy"] if vae.flight_frames else ["perception"]
     size = (camera.height, camera.width)

@@ -26,7 +26,7 @@ from omegaconf import DictConfig
 from tqdm import tqdm
 
 from pipeline import cli, closed_loop, tables, tracking
-from pipeline.config import ConfigError, load_config, project_path, to_python
+from pipeline.config import load_config, project_path, to_python
 from pipeline.data.episodes import episode_split
 from pipeline.data.normalisation import RangeNormaliser
 from pipeline.data.schema import content_hash, heldout_name, open_dataset, require_dataset
@@ -82,15 +82,6 @@ class Prediction:
 
 def validate(cfg: DictConfig) -> dict[str, Path]:
     """Check the settings and the labelled inputs before anything is loaded."""
-    spec = cfg.uncertainty
-    for key in ("samples", "batch"):
-        if spec[key] < 1:
-            raise ConfigError(f"uncertainty.{key} must be at least 1, got {spec[key]}")
-    if not 1 <= spec.members <= cfg.policy.members:
-        raise ConfigError(
-            f"uncertainty.members must be in 1..{cfg.policy.members} (trained members), "
-            f"got {spec.members}"
-        )
     directory = project_path(cfg.paths.datasets)
     size = (cfg.sim.camera.height, cfg.sim.camera.width)
     paths = {NOMINAL: require_dataset(directory, "policy", size, cfg.scale.name)}
