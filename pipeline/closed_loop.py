@@ -54,7 +54,7 @@ from pipeline.seeding import derive_seed
 from pipeline.sim.env import DroneRacingEnv, expert_policy
 from pipeline.sim.factory import build_track, check_world
 from pipeline.sim.plots import plot_flights
-from pipeline.sim.rollout import fly
+from pipeline.sim.rollout import Flight, fly
 from pipeline.sim.world import Ending
 
 EXPERT = "expert"
@@ -171,13 +171,26 @@ def init_worker(
     _WORKER["policies"] = policies
 
 
+@dataclass(frozen=True)
+class FlightResult:
+    """One flown job: the flight, its uncertainty (mean stds; per-step series for learned
+    models) and where it ended relative to the gate it was flying to."""
+
+    job: Job
+    flight: Flight
+    stds: dict[str, float]
+    series: dict[str, np.ndarray] | None  # time, gates, one score per STD_KEYS (learned only)
+    end_offset: np.ndarray  # (along the gate normal, lateral, vertical) m
+    frames: dict[str, np.ndarray] | None = None  # the visited states, when job.record
+
+
 def end_offset(env: DroneRacingEnv, flight) -> np.ndarray:
     """Where the flight ended relative to the gate it was flying to: (along its normal,
     lateral, vertical) in metres; negative along = short of the gate plane."""
     return env.track.gate(flight.gates_passed).local(flight.positions[-1])
 
 
-def run_job(job: Job) -> dict[str, Any]:
+def run_job(job: Job) -> FlightResult:
     env: DroneRacingEnv = _WORKER["env"]
     env.radius_noise, env.height_noise = job.radius_noise, job.height_noise
     entry = _WORKER["policies"][(job.model, job.seed)]
@@ -197,16 +210,8 @@ def run_job(job: Job) -> dict[str, Any]:
             "gates": td["next", "gates_passed"].squeeze(-1).numpy(),
             **{key: uncertainty_score(td[key], commands).numpy() for key in STD_KEYS},
         }
-    out = {
-        "job": job,
-        "flight": flight,
-        "stds": stds,
-        "series": series,
-        "end_offset": end_offset(env, flight),
-    }
-    if job.record:
-        out["frames"] = visited_frames(env, td)
-    return out
+    frames = visited_frames(env, td) if job.record else None
+    return FlightResult(job, flight, stds, series, end_offset(env, flight), frames)
 
 
 def visited_frames(env: DroneRacingEnv, td) -> dict[str, np.ndarray]:
@@ -228,7 +233,7 @@ def visited_frames(env: DroneRacingEnv, td) -> dict[str, np.ndarray]:
 
 def run_jobs(
     plain: dict, jobs: list[Job], workers: int, encoder_payload, heads, specs
-) -> Iterator[dict]:
+) -> Iterator[FlightResult]:
     """Results in job order; inline when workers == 1."""
     if workers <= 1:
         init_worker(plain, encoder_payload, heads, specs)
@@ -242,7 +247,7 @@ def run_jobs(
 FAILURES = (Ending.CRASH, Ending.LEFT_ARENA, Ending.MISSED, Ending.GATE_TIMEOUT)
 
 
-def failure_aurocs(rows: list[dict], window_s: float) -> dict[str, float]:
+def failure_aurocs(rows: Sequence[FlightResult], window_s: float) -> dict[str, float]:
     """Does uncertainty rise before a failure? AUROC of each score over the last `window_s`
     of every failed flight (positives) against every other step of the flights (negatives).
 
@@ -252,10 +257,10 @@ def failure_aurocs(rows: list[dict], window_s: float) -> dict[str, float]:
     positives: list[np.ndarray] = []
     scores: dict[str, list[np.ndarray]] = {key: [] for key in STD_KEYS}
     for r in rows:
-        series = r["series"]
+        series = r.series
         if series is None:
             continue
-        failed = r["flight"].ending in FAILURES
+        failed = r.flight.ending in FAILURES
         positives.append(failed & (series["time"] >= series["time"][-1] - window_s))
         for key in STD_KEYS:
             scores[key].append(series[key])
@@ -272,9 +277,29 @@ def failure_aurocs(rows: list[dict], window_s: float) -> dict[str, float]:
     return out
 
 
+@dataclass(frozen=True)
+class Comparison:
+    """A paired difference of two models at one level (a row of comparisons.csv)."""
+
+    comparison: str  # "a - b"
+    level: str
+    mean: float
+    ci_low: float
+    ci_high: float
+    p_value: float
+
+    def metrics(self) -> dict[str, float]:
+        key = "diff_" + self.comparison.replace(" - ", "_minus_") + "_" + self.level
+        key = key.replace("(", "").replace(")", "").replace(",", "_")
+        values = (self.mean, self.ci_low, self.ci_high, self.p_value)
+        return {
+            f"{key}_{name}": v for name, v in zip(("mean", "ci_low", "ci_high", "p_value"), values)
+        }
+
+
 def comparisons(
-    summary, models: Sequence[str], levels: Sequence[Sequence[float]], pairs
-) -> list[dict[str, Any]]:
+    summary: Summary, models: Sequence[str], levels: Sequence[Sequence[float]], pairs
+) -> list[Comparison]:
     """Paired differences a - b per level for every pair of `pairs` whose models both flew:
     the same tracks, trials and training-seed index (`pipeline.stats`)."""
     rows = []
@@ -283,85 +308,96 @@ def comparisons(
             continue
         for level, noise in enumerate(levels):
             d = stats.paired_difference(
-                summary[(a, level)]["gates_cells"], summary[(b, level)]["gates_cells"]
+                summary[(a, level)].gates_cells, summary[(b, level)].gates_cells
             )
             rows.append(
-                {
-                    "comparison": f"{a} - {b}",
-                    "level": level_name(noise),
-                    "mean": round(d.mean, 3),
-                    "ci_low": round(d.low, 3),
-                    "ci_high": round(d.high, 3),
-                    "p_value": round(d.p_value, 4),
-                }
+                Comparison(
+                    f"{a} - {b}",
+                    level_name(noise),
+                    round(d.mean, 3),
+                    round(d.low, 3),
+                    round(d.high, 3),
+                    round(d.p_value, 4),
+                )
             )
     return rows
 
 
-def comparison_metrics(rows: list[dict[str, Any]]) -> dict[str, float]:
-    out = {}
-    for r in rows:
-        key = "diff_" + r["comparison"].replace(" - ", "_minus_") + "_" + r["level"]
-        key = key.replace("(", "").replace(")", "").replace(",", "_")
-        for field in ("mean", "ci_low", "ci_high", "p_value"):
-            out[f"{key}_{field}"] = r[field]
-    return out
-
-
-def gate_cells(rows: list[dict]) -> np.ndarray:
+def gate_cells(rows: Sequence[FlightResult]) -> np.ndarray:
     """Gates of one (model, level) as (training seeds, tracks) cells, trials averaged."""
-    seeds = 1 + max(r["job"].seed for r in rows)
-    tracks = 1 + max(r["job"].track for r in rows)
+    seeds = 1 + max(r.job.seed for r in rows)
+    tracks = 1 + max(r.job.track for r in rows)
     total, count = np.zeros((seeds, tracks)), np.zeros((seeds, tracks))
     for r in rows:
-        total[r["job"].seed, r["job"].track] += r["flight"].gates_passed
-        count[r["job"].seed, r["job"].track] += 1
+        total[r.job.seed, r.job.track] += r.flight.gates_passed
+        count[r.job.seed, r.job.track] += 1
     if (count == 0).any():
         raise ValueError("every (seed, track) cell needs at least one flight")
     return total / count
 
 
-def summarise(results: list[dict], window_s: float) -> dict[tuple[str, int], dict[str, Any]]:
-    """Per (model, level): the metrics logged to each MLflow child run.
+@dataclass(frozen=True)
+class LevelSummary:
+    """One (model, level) of a run: what its MLflow child run logs, and the gate cells that
+    paired comparisons need."""
 
-    Gates: the mean and its 95% two-way bootstrap interval over tracks and training seeds
-    (`pipeline.stats`); `gates_cells` keeps the cells for paired comparisons.
-    """
-    groups: dict[tuple[str, int], list[dict]] = defaultdict(list)
+    gates: stats.Interval  # mean and 95% two-way bootstrap interval over tracks and seeds
+    crash_rate: float
+    lap_time_s: float  # NaN when no flight completed a lap
+    command_change: float
+    stds: dict[str, float]  # mean of each STD_KEYS part
+    failure_aurocs: dict[str, float]
+    flights: int
+    gates_cells: np.ndarray  # (training seeds, tracks), trials averaged
+
+    def metrics(self) -> dict[str, float]:
+        """The numeric metrics as MLflow logs them (no cells, no NaN)."""
+        values = {
+            "gates_mean": self.gates.mean,
+            "gates_ci_low": self.gates.low,
+            "gates_ci_high": self.gates.high,
+            "crash_rate": self.crash_rate,
+            "lap_time_s": self.lap_time_s,
+            "command_change": self.command_change,
+            **self.stds,
+            **self.failure_aurocs,
+            "flights": self.flights,
+        }
+        return {k: float(v) for k, v in values.items() if not math.isnan(v)}
+
+    def interval_text(self) -> str:
+        return format_interval(self.gates)
+
+
+Summary = dict[tuple[str, int], LevelSummary]  # (model, level index) -> its summary
+
+
+def summarise(results: Sequence[FlightResult], window_s: float) -> Summary:
+    """Per (model, level): gates with their bootstrap interval (`pipeline.stats`), crash rate,
+    lap time, command smoothness, uncertainty and failure AUROCs."""
+    groups: dict[tuple[str, int], list[FlightResult]] = defaultdict(list)
     for r in results:
-        groups[(r["job"].model, r["job"].level)].append(r)
+        groups[(r.job.model, r.job.level)].append(r)
     out = {}
     for key, rows in groups.items():
-        flights = [r["flight"] for r in rows]
+        flights = [r.flight for r in rows]
         cells = gate_cells(rows)
-        gates = stats.bootstrap_interval(cells)
         laps = [f.lap_time_s for f in flights if f.lap_time_s is not None]
-        out[key] = {
-            "gates_mean": gates.mean,
-            "gates_ci_low": gates.low,
-            "gates_ci_high": gates.high,
-            "crash_rate": float(np.mean([f.crashed for f in flights])),
-            "lap_time_s": float(np.mean(laps)) if laps else float("nan"),
-            "command_change": float(np.mean([f.command_change for f in flights])),
-            **{k: float(np.mean([r["stds"][k] for r in rows])) for k in STD_KEYS},
-            **failure_aurocs(rows, window_s),
-            "flights": len(flights),
-            "gates_cells": cells,
-        }
+        out[key] = LevelSummary(
+            gates=stats.bootstrap_interval(cells),
+            crash_rate=float(np.mean([f.crashed for f in flights])),
+            lap_time_s=float(np.mean(laps)) if laps else float("nan"),
+            command_change=float(np.mean([f.command_change for f in flights])),
+            stds={k: float(np.mean([r.stds[k] for r in rows])) for k in STD_KEYS},
+            failure_aurocs=failure_aurocs(rows, window_s),
+            flights=len(flights),
+            gates_cells=cells,
+        )
     return out
 
 
-def metrics_of(summary_entry: dict[str, Any]) -> dict[str, float]:
-    """The numeric metrics of a summary entry (no cells, no NaN), as MLflow logs them."""
-    return {
-        k: float(v)
-        for k, v in summary_entry.items()
-        if k != "gates_cells" and not (isinstance(v, float) and math.isnan(v))
-    }
-
-
-def format_interval(entry: dict[str, Any]) -> str:
-    return f"{entry['gates_mean']:.1f} [{entry['gates_ci_low']:.1f}, {entry['gates_ci_high']:.1f}]"
+def format_interval(gates: stats.Interval) -> str:
+    return f"{gates.mean:.1f} [{gates.low:.1f}, {gates.high:.1f}]"
 
 
 def level_name(level: Sequence[float]) -> str:
@@ -369,82 +405,103 @@ def level_name(level: Sequence[float]) -> str:
     return f"({rn:g},{hn:g})"
 
 
+@dataclass(frozen=True)
+class Table1Row:
+    """One model of Table 1: our gates per level beside the paper's (None where it has none)."""
+
+    model: str
+    levels: tuple[str, ...]  # level names, "(1,2)"
+    gates: tuple[stats.Interval, ...]
+    paper: tuple[float | None, ...]
+
+    def markdown(self) -> dict[str, str]:
+        row = {"model": self.model}
+        for name, gates, ref in zip(self.levels, self.gates, self.paper):
+            row[f"ours {name}"] = format_interval(gates)
+            row[f"paper {name}"] = "-" if ref is None else f"{ref:g}"
+        return row
+
+    def numeric(self) -> dict[str, Any]:
+        """table1.csv: numeric columns, empty where the paper has no value."""
+        row: dict[str, Any] = {"model": self.model}
+        for name, gates, ref in zip(self.levels, self.gates, self.paper):
+            row[f"gates_mean {name}"] = round(gates.mean, 4)
+            row[f"gates_ci_low {name}"] = round(gates.low, 4)
+            row[f"gates_ci_high {name}"] = round(gates.high, 4)
+            row[f"paper {name}"] = "" if ref is None else ref
+        return row
+
+
 def table_rows(
-    summary,
+    summary: Summary,
     models: Sequence[str],
     levels: Sequence[Sequence[float]],
     paper: dict[str, Sequence[float]],
-) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
-    """Table 1 as (markdown rows with formatted intervals, CSV rows with numeric columns)."""
-    shown, numeric = [], []
-    for model in models:
-        row: dict[str, Any] = {"model": model}
-        values: dict[str, Any] = {"model": model}
-        for level, noise in enumerate(levels):
-            s, name = summary[(model, level)], level_name(noise)
-            reference = paper.get(model)
-            ref = reference[level] if reference is not None and level < len(reference) else None
-            row[f"ours {name}"] = format_interval(s)
-            row[f"paper {name}"] = "-" if ref is None else f"{ref:g}"
-            values[f"gates_mean {name}"] = round(s["gates_mean"], 4)
-            values[f"gates_ci_low {name}"] = round(s["gates_ci_low"], 4)
-            values[f"gates_ci_high {name}"] = round(s["gates_ci_high"], 4)
-            values[f"paper {name}"] = "" if ref is None else ref
-        shown.append(row)
-        numeric.append(values)
-    return shown, numeric
-
-
-FLIGHT_COLUMNS = (
-    "model",
-    "seed",
-    "level",
-    "radius_noise",
-    "height_noise",
-    "track",
-    "trial",
-    "track_seed",
-    "episode_seed",
-    "gates_passed",
-    "ending",
-    "crashed",
-    "sim_time_s",
-    "lap_time_s",
-    "command_change",
-    "end_along_m",
-    "end_lateral_m",
-    "end_vertical_m",
-)
-
-
-def flight_rows(results: list[dict]) -> list[dict[str, Any]]:
-    """One row per flight: where and why it ended (`flights.csv`), to study failures later."""
+) -> list[Table1Row]:
+    """Table 1: every model over every level, beside the paper's value where it has one."""
     rows = []
-    for r in results:
-        job, flight, offset = r["job"], r["flight"], r["end_offset"]
+    for model in models:
+        reference = list(paper.get(model, []))
         rows.append(
-            {
-                "model": job.model,
-                "seed": job.seed,
-                "level": job.level,
-                "radius_noise": job.radius_noise,
-                "height_noise": job.height_noise,
-                "track": job.track,
-                "trial": job.trial,
-                "track_seed": job.track_seed,
-                "episode_seed": job.episode_seed,
-                "gates_passed": flight.gates_passed,
-                "ending": flight.ending_name,
-                "crashed": int(flight.crashed),
-                "sim_time_s": round(flight.sim_time_s, 3),
-                "lap_time_s": "" if flight.lap_time_s is None else round(flight.lap_time_s, 3),
-                "command_change": round(flight.command_change, 4),
-                "end_along_m": round(float(offset[0]), 3),
-                "end_lateral_m": round(float(offset[1]), 3),
-                "end_vertical_m": round(float(offset[2]), 3),
-            }
+            Table1Row(
+                model,
+                tuple(level_name(noise) for noise in levels),
+                tuple(summary[(model, level)].gates for level in range(len(levels))),
+                tuple(
+                    reference[level] if level < len(reference) else None
+                    for level in range(len(levels))
+                ),
+            )
         )
     return rows
+
+
+@dataclass(frozen=True)
+class FlightRow:
+    """One row of flights.csv: where and why a flight ended, to study failures later."""
+
+    model: str
+    seed: int
+    level: int
+    radius_noise: float
+    height_noise: float
+    track: int
+    trial: int
+    track_seed: int
+    episode_seed: int
+    gates_passed: int
+    ending: str  # an Ending value, or "unfinished"
+    crashed: int
+    sim_time_s: float
+    lap_time_s: float | str  # "" before one lap
+    command_change: float
+    end_along_m: float
+    end_lateral_m: float
+    end_vertical_m: float
+
+    @classmethod
+    def of(cls, r: FlightResult) -> FlightRow:
+        job, flight, offset = r.job, r.flight, r.end_offset
+        return cls(
+            job.model,
+            job.seed,
+            job.level,
+            job.radius_noise,
+            job.height_noise,
+            job.track,
+            job.trial,
+            job.track_seed,
+            job.episode_seed,
+            flight.gates_passed,
+            flight.ending_name,
+            int(flight.crashed),
+            round(flight.sim_time_s, 3),
+            "" if flight.lap_time_s is None else round(flight.lap_time_s, 3),
+            round(flight.command_change, 4),
+            round(float(offset[0]), 3),
+            round(float(offset[1]), 3),
+            round(float(offset[2]), 3),
+        )
 
 
 def bar_chart(
@@ -454,10 +511,10 @@ def bar_chart(
     width = 0.8 / len(models)
     for i, model in enumerate(models):
         entries = [summary[(model, lv)] for lv in range(len(levels))]
-        means = [e["gates_mean"] for e in entries]
+        means = [e.gates.mean for e in entries]
         errors = [
-            [e["gates_mean"] - e["gates_ci_low"] for e in entries],
-            [e["gates_ci_high"] - e["gates_mean"] for e in entries],
+            [e.gates.mean - e.gates.low for e in entries],
+            [e.gates.high - e.gates.mean for e in entries],
         ]
         ax.bar(
             np.arange(len(levels)) + i * width, means, width, yerr=errors, capsize=3, label=model
@@ -470,22 +527,15 @@ def bar_chart(
 
 
 def uncertainty_timelines(
-    results: list[dict], model: str, levels: Sequence[Sequence[float]], path: Path
+    results: Sequence[FlightResult], model: str, levels: Sequence[Sequence[float]], path: Path
 ) -> Path:
     """`model`'s uncertainty score along its first flight at every level: the three std parts,
     gate passes (grey ticks) and the end of the flight (red cross if it failed)."""
     fig, axes = plt.subplots(len(levels), 1, figsize=(8, 2.2 * len(levels)), squeeze=False)
     for level, ax in enumerate(axes[:, 0]):
-        first = next(
-            r
-            for r in results
-            if r["job"].model == model
-            and r["job"].level == level
-            and r["job"].track == 0
-            and r["job"].trial == 0
-            and r["job"].seed == 0
-        )
-        series, flight = first["series"], first["flight"]
+        first = next(r for r in first_flights(results, level) if r.job.model == model)
+        series, flight = first.series, first.flight
+        assert series is not None  # a learned model's flight
         for key in ("pred_std_total", "pred_std_epistemic", "pred_std_input"):
             ax.plot(series["time"], series[key], lw=0.8, label=key.removeprefix("pred_std_"))
         passes = series["time"][np.flatnonzero(np.diff(series["gates"], prepend=0) > 0)]
@@ -531,7 +581,7 @@ def validate(cfg: DictConfig) -> None:
 @dataclass(frozen=True)
 class EvalResult:
     run_id: str
-    summary: dict  # (model, level index) -> metrics
+    summary: Summary
     levels: list  # level index -> (radius_noise, height_noise)
 
 
@@ -580,20 +630,22 @@ def evaluate(
         with tqdm(flights, total=len(jobs), unit="flight", desc=stage, disable=None) as bar:
             for result in bar:
                 results.append(result)
-                bar.set_postfix_str(f"{result['job'].model} {result['flight'].gates_passed}")
+                bar.set_postfix_str(f"{result.job.model} {result.flight.gates_passed}")
         seconds = time.perf_counter() - start
         mlflow.log_metrics({f"{stage}_seconds": seconds, "flights_per_s": len(jobs) / seconds})
         summary = summarise(results, cfg.eval.failure_window_s)
         log_children(cfg, stage, parent.info.run_id, summary, models, levels, specs)
-        rows, numeric = table_rows(summary, models, levels, to_python(cfg.eval.paper_table))
+        table = table_rows(summary, models, levels, to_python(cfg.eval.paper_table))
         differences = comparisons(summary, models, levels, cfg.eval.comparisons)
         with tempfile.TemporaryDirectory() as scratch:
             tmp = Path(scratch)
-            markdown = tables.write_table(rows, tmp, "table1", csv_rows=numeric)[2]
-            tables.write_csv(flight_rows(results), tmp / "flights.csv")
+            markdown = tables.write_table(
+                [r.markdown() for r in table], tmp, "table1", csv_rows=[r.numeric() for r in table]
+            )[2]
+            tables.write_csv([FlightRow.of(r) for r in results], tmp / "flights.csv")
             if differences:
                 markdown_diff = tables.write_table(differences, tmp, "comparisons")[2]
-                mlflow.log_metrics(comparison_metrics(differences))
+                mlflow.log_metrics({k: v for d in differences for k, v in d.metrics().items()})
             bar_chart(summary, models, levels, tmp / "gates_by_level.png")
             plot_trajectories(cfg, results, levels, tmp / "trajectories.png")
             ensembles = [m for m in models if m in specs and specs[m].head == "ensemble"]
@@ -622,7 +674,7 @@ def log_children(
     for model in models:
         spec = specs.get(model)
         for level, (rn, hn) in enumerate(levels):
-            metrics = metrics_of(summary[(model, level)])
+            metrics = summary[(model, level)].metrics()
             params = {
                 "propagation": cfg.policy.propagation if spec else "none",
                 "action": cfg.policy.action if spec else "none",
@@ -637,21 +689,21 @@ def log_children(
             )
 
 
+def first_flights(results: Sequence[FlightResult], level: int) -> list[FlightResult]:
+    """Every model's flight on the first track, trial and training seed of a level (figures)."""
+    return [
+        r
+        for r in results
+        if r.job.level == level and r.job.track == 0 and r.job.trial == 0 and r.job.seed == 0
+    ]
+
+
 def plot_trajectories(cfg, results, levels, path: Path) -> Path:
     """Each model's flight on the first track (first trial, first seed) of every level."""
     panels = []
     for level, (rn, hn) in enumerate(levels):
-        first = [
-            r
-            for r in results
-            if r["job"].level == level
-            and r["job"].track == 0
-            and r["job"].trial == 0
-            and r["job"].seed == 0
-        ]
-        track = build_track(as_dict(cfg), rn, hn, first[0]["job"].track_seed)
-        flights = [
-            (f"{r['job'].model}: {r['flight'].gates_passed}", r["flight"].positions) for r in first
-        ]
+        first = first_flights(results, level)
+        track = build_track(as_dict(cfg), rn, hn, first[0].job.track_seed)
+        flights = [(f"{r.job.model}: {r.flight.gates_passed}", r.flight.positions) for r in first]
         panels.append((f"RN={rn:g}, HN={hn:g}", track, flights))
     return plot_flights(panels, cfg.track.gate.opening, path)

@@ -4,18 +4,35 @@ and high columns) for programs, Markdown for people; the report renders the CSV.
 from __future__ import annotations
 
 import csv
+import dataclasses
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+# A row: a mapping of column -> cell, or a frozen dataclass whose fields are the columns.
+Row = Mapping[str, Any] | Any
 
-def markdown_table(rows: list[dict[str, Any]]) -> str:
+
+def records(rows: Sequence[Row]) -> list[Mapping[str, Any]]:
+    return [_record(r) for r in rows]
+
+
+def _record(row: Any) -> Mapping[str, Any]:
+    if dataclasses.is_dataclass(row) and not isinstance(row, type):
+        return dataclasses.asdict(row)
+    return row
+
+
+def markdown_table(rows: Sequence[Row]) -> str:
+    rows = records(rows)
     columns = list(rows[0])
     markdown = "| " + " | ".join(columns) + " |\n|" + "---|" * len(columns) + "\n"
     return markdown + "".join("| " + " | ".join(str(r[c]) for c in columns) + " |\n" for r in rows)
 
 
-def write_csv(rows: list[dict[str, Any]], path: Path) -> Path:
+def write_csv(rows: Sequence[Row], path: Path) -> Path:
     """Rows with the same keys through the csv module (quoted where a cell needs it)."""
+    rows = records(rows)
     with path.open("w", newline="") as file:
         writer = csv.DictWriter(file, fieldnames=list(rows[0]))
         writer.writeheader()
@@ -24,10 +41,10 @@ def write_csv(rows: list[dict[str, Any]], path: Path) -> Path:
 
 
 def write_table(
-    rows: list[dict[str, Any]],
+    rows: Sequence[Row],
     directory: Path,
     stem: str,
-    csv_rows: list[dict[str, Any]] | None = None,
+    csv_rows: Sequence[Row] | None = None,
 ) -> tuple[Path, Path, str]:
     """<stem>.md of `rows` and <stem>.csv of `csv_rows` (default: the same rows); returns
     both paths and the markdown."""

@@ -62,9 +62,9 @@ def test_eval_mlflow_layout(smoke_eval):
 
 def test_failure_auroc_is_logged_for_ensembles_that_failed(smoke_eval):
     logged = {
-        key: s["failure_auroc_total"]
+        key: s.failure_aurocs["failure_auroc_total"]
         for key, s in smoke_eval["summary"].items()
-        if "failure_auroc_total" in s
+        if "failure_auroc_total" in s.failure_aurocs
     }
     assert logged, "no learned flight failed at smoke scale"
     assert all(model.startswith("BCE") for model, _ in logged)  # BC's std is constant zero
@@ -72,7 +72,8 @@ def test_failure_auroc_is_logged_for_ensembles_that_failed(smoke_eval):
 
 
 def flight_rows(endings, steps=90, hz=30.0, rise_s=None):
-    """Rows as run_job returns them, with a score that jumps `rise_s` before each end."""
+    """Flight results as run_job returns them (the fields failure_aurocs reads), with a score
+    that jumps `rise_s` before each end."""
     rows = []
     for ending in endings:
         time = np.arange(1, steps + 1) / hz
@@ -81,7 +82,7 @@ def flight_rows(endings, steps=90, hz=30.0, rise_s=None):
             score[time >= time[-1] - rise_s] = 1.0
         series = {"time": time, "gates": np.zeros(steps, int)}
         series.update({key: score for key in STD_KEYS})
-        rows.append({"flight": SimpleNamespace(ending=ending), "series": series})
+        rows.append(SimpleNamespace(flight=SimpleNamespace(ending=ending), series=series))
     return rows
 
 
@@ -100,9 +101,9 @@ def test_failure_auroc_on_constructed_flights():
 def brute_force(rows, window_s):
     pos, neg = [], []
     for r in rows:
-        t, s = r["series"]["time"], r["series"]["pred_std_total"]
+        t, s = r.series["time"], r.series["pred_std_total"]
         for ti, si in zip(t, s):
-            late = r["flight"].ending == "crash" and ti >= t[-1] - window_s
+            late = r.flight.ending == "crash" and ti >= t[-1] - window_s
             (pos if late else neg).append(si)
     pairs = [(p > n) + 0.5 * (p == n) for p in pos for n in neg]
     return sum(pairs) / len(pairs)
@@ -110,7 +111,7 @@ def brute_force(rows, window_s):
 
 def test_expert_flies_every_level(smoke_eval):
     for level in range(3):
-        assert smoke_eval["summary"][("expert", level)]["gates_mean"] == 8.0
+        assert smoke_eval["summary"][("expert", level)].gates.mean == 8.0
 
 
 @pytest.mark.parametrize(

@@ -48,10 +48,10 @@ def test_study_trains_each_seed_and_logs_a_study_run(smoke_study):
 
 def test_study_cells_span_seeds_and_tracks(smoke_study):
     summary = smoke_study["result"].summary
-    assert summary[("BC", 1)]["gates_cells"].shape == (2, 2)
-    assert summary[("expert", 0)]["gates_cells"].shape == (1, 2)
+    assert summary[("BC", 1)].gates_cells.shape == (2, 2)
+    assert summary[("expert", 0)].gates_cells.shape == (1, 2)
     for entry in summary.values():
-        assert entry["gates_ci_low"] <= entry["gates_mean"] <= entry["gates_ci_high"]
+        assert entry.gates.low <= entry.gates.mean <= entry.gates.high
 
 
 def test_study_tables_parse_with_numeric_columns(smoke_study):

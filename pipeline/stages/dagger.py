@@ -79,7 +79,9 @@ def round_jobs(cfg: DictConfig, round_index: int) -> list[closed_loop.Job]:
     return jobs
 
 
-def fly_round(cfg, overrides, round_index, run_ids) -> tuple[list[dict], dict[str, float]]:
+def fly_round(
+    cfg, overrides, round_index, run_ids
+) -> tuple[list[closed_loop.FlightResult], dict[str, float]]:
     """The pilots' flights of one round, with their visited frames."""
     pilots = load_config([*overrides, f"eval.models=[{','.join(cfg.dagger.pilots)}]"])
     specs = closed_loop.model_specs(pilots)
@@ -90,12 +92,14 @@ def fly_round(cfg, overrides, round_index, run_ids) -> tuple[list[dict], dict[st
     results = list(closed_loop.run_jobs(plain, jobs, cfg.eval.workers, encoder, heads, specs))
     metrics = {}
     for pilot in cfg.dagger.pilots:
-        gates = [r["flight"].gates_passed for r in results if r["job"].model == pilot]
+        gates = [r.flight.gates_passed for r in results if r.job.model == pilot]
         metrics[f"round{round_index}_{pilot}_gates_mean"] = float(np.mean(gates))
     return results, metrics
 
 
-def write_aggregate(cfg: DictConfig, results: list[dict], round_index: int) -> dict[str, float]:
+def write_aggregate(
+    cfg: DictConfig, results: list[closed_loop.FlightResult], round_index: int
+) -> dict[str, float]:
     """dagger.h5 := the frames of earlier rounds (round > 0) + this round's, written atomically."""
     path = aggregate_path(cfg)
     size = (cfg.sim.camera.height, cfg.sim.camera.width)
@@ -113,8 +117,9 @@ def write_aggregate(cfg: DictConfig, results: list[dict], round_index: int) -> d
         if previous is not None:
             writer.append(previous)
         for r in results:
-            frames = dict(r["frames"])
-            episode = (round_index + 1) * ROUND_EPISODES + r["job"].track
+            assert r.frames is not None  # every dagger job records
+            frames = dict(r.frames)
+            episode = (round_index + 1) * ROUND_EPISODES + r.job.track
             frames["episode"] = np.full(len(frames["step"]), episode, dtype=np.int32)
             writer.append(frames)
             added += len(frames["step"])

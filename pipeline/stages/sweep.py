@@ -28,6 +28,7 @@ from omegaconf import OmegaConf
 from pipeline import cli, closed_loop, tables, tracking
 from pipeline.config import ConfigError, load_config
 from pipeline.plotting import plt, save
+from pipeline.stats import Interval
 
 ALIASES = {"samples": "eval.samples", "members": "eval.members"}
 NOISE_KEYS = ("track.radius_noise", "track.height_noise")
@@ -133,15 +134,13 @@ def main(argv: list[str]) -> dict:
                         **chosen,
                         "model": model,
                         "level": result.levels[level],
-                        "gates_mean": s["gates_mean"],
-                        "gates_ci_low": s["gates_ci_low"],
-                        "gates_ci_high": s["gates_ci_high"],
-                        "crash_rate": s["crash_rate"],
+                        "gates_mean": s.gates.mean,
+                        "gates_ci_low": s.gates.low,
+                        "gates_ci_high": s.gates.high,
+                        "crash_rate": s.crash_rate,
                     }
                 )
-                client.log_metric(
-                    result.run_id, f"gates_mean_{model}_level{level}", s["gates_mean"]
-                )
+                client.log_metric(result.run_id, f"gates_mean_{model}_level{level}", s.gates.mean)
         with tempfile.TemporaryDirectory() as tmp:
             md, csv, table = tables.write_table(
                 summary_rows(rows, list(swept)), Path(tmp), "sweep_summary", csv_rows=rows
@@ -158,7 +157,9 @@ def summary_rows(rows: list[dict], keys: list[str]) -> list[dict[str, str]]:
             **{k: str(r[k]) for k in keys},
             "model": r["model"],
             "level": str(list(r["level"])),
-            "gates (mean [95% CI])": closed_loop.format_interval(r),
+            "gates (mean [95% CI])": closed_loop.format_interval(
+                Interval(r["gates_mean"], r["gates_ci_low"], r["gates_ci_high"])
+            ),
             "crash rate": f"{r['crash_rate']:.2f}",
         }
         for r in rows
