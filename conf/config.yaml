@@ -22,6 +22,11 @@ defaults:
 seed: 0
 force: false            # recompute a stage even when a finished output with the same config exists
 vae_run_id: null        # train-ensemble / eval: use this train-vae run instead of the latest
+# Where collect units and flights (eval, study, sweep, dagger) run: local = a process pool of
+# collect.workers / eval.workers; ray = as many Ray actors (pip install -e '.[ray]').
+executor: local
+ray:
+  address: ""           # "" = start a local Ray instance; auto or ray://host:port = join a cluster
 paths:
   datasets: datasets/${scale.name}
 

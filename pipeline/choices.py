@@ -57,6 +57,11 @@ class Action(StrEnum):
     mode = "mode"  # the densest mode of the mixture
 
 
+class Executor(StrEnum):
+    local = "local"  # a process pool on this machine (collect.workers / eval.workers)
+    ray = "ray"  # Ray actors: a local instance, or a cluster (ray.address)
+
+
 class Pilot(StrEnum):
     expert = "expert"
 

@@ -10,12 +10,11 @@ two cores without oversubscription.
 from __future__ import annotations
 
 import math
-import multiprocessing
 import tempfile
 import time
 from collections import defaultdict
 from collections.abc import Iterator, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -25,7 +24,7 @@ import torch
 from omegaconf import DictConfig
 from tqdm import tqdm
 
-from pipeline import stats, tables, tracking
+from pipeline import executor, stats, tables, tracking
 from pipeline.config import ConfigError, as_dict, to_python
 from pipeline.data.normalisation import RangeNormaliser
 from pipeline.errors import StageInputError
@@ -182,6 +181,7 @@ class FlightResult:
     series: dict[str, np.ndarray] | None  # time, gates, one score per STD_KEYS (learned only)
     end_offset: np.ndarray  # (along the gate normal, lateral, vertical) m
     frames: dict[str, np.ndarray] | None = None  # the visited states, when job.record
+    node: str = ""  # where it flew (pipeline.executor.node_name)
 
 
 def end_offset(env: DroneRacingEnv, flight) -> np.ndarray:
@@ -234,14 +234,12 @@ def visited_frames(env: DroneRacingEnv, td) -> dict[str, np.ndarray]:
 def run_jobs(
     plain: dict, jobs: list[Job], workers: int, encoder_payload, heads, specs
 ) -> Iterator[FlightResult]:
-    """Results in job order; inline when workers == 1."""
-    if workers <= 1:
-        init_worker(plain, encoder_payload, heads, specs)
-        yield from map(run_job, jobs)
-        return
-    ctx = multiprocessing.get_context("spawn")
-    with ctx.Pool(workers, init_worker, (plain, encoder_payload, heads, specs)) as pool:
-        yield from pool.imap(run_job, jobs)
+    """Results in job order, from `workers` workers of the config's executor (inline when
+    local with one worker); each worker loads the models once."""
+    init_args = (plain, encoder_payload, heads, specs)
+    with executor.worker_pool(plain, workers, init_worker, init_args) as pool:
+        for node, result in pool.imap(run_job, jobs):
+            yield replace(result, node=node)
 
 
 FAILURES = (Ending.CRASH, Ending.LEFT_ARENA, Ending.MISSED, Ending.GATE_TIMEOUT)
@@ -478,6 +476,7 @@ class FlightRow:
     end_along_m: float
     end_lateral_m: float
     end_vertical_m: float
+    node: str
 
     @classmethod
     def of(cls, r: FlightResult) -> FlightRow:
@@ -501,6 +500,7 @@ class FlightRow:
             round(float(offset[0]), 3),
             round(float(offset[1]), 3),
             round(float(offset[2]), 3),
+            r.node,
         )
 
 

@@ -19,6 +19,7 @@ from omegaconf import MISSING
 from pipeline.choices import (
     Action,
     Decoder,
+    Executor,
     GateHead,
     Pilot,
     PolicyInput,
@@ -398,6 +399,11 @@ class Scale:
 
 
 @dataclass
+class Ray:
+    address: str = MISSING  # "" = start a local instance; "auto" or "ray://host:port" = join
+
+
+@dataclass
 class Paths:
     datasets: str = MISSING
 
@@ -427,6 +433,8 @@ class Config:
     seed: int = MISSING
     force: bool = MISSING
     vae_run_id: Optional[str] = MISSING  # a train-vae run id or a path; null = the latest
+    executor: Executor = MISSING
+    ray: Ray = MISSING
     paths: Paths = MISSING
     normalisation: Normalisation = MISSING
 

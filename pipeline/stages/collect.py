@@ -10,10 +10,9 @@ Usage: python -m pipeline.stages.collect [scale=smoke] [collect.seed=3] [collect
 
 from __future__ import annotations
 
-import multiprocessing
+import contextlib
 import tempfile
 import time
-from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -23,7 +22,7 @@ import yaml
 from omegaconf import DictConfig
 from tqdm import tqdm
 
-from pipeline import cli, locking, tracking
+from pipeline import cli, executor, locking, tables, tracking
 from pipeline.config import ConfigError, as_dict, ensure_writable_dir, load_config, project_path
 from pipeline.data import units
 from pipeline.data.plots import image_grid
@@ -111,22 +110,30 @@ def _yaml(relevant: dict[str, Any]) -> str:
     return yaml.safe_dump(relevant, sort_keys=True)
 
 
-def map_units(fn: Callable[[Any], Any], indices: Iterable[Any], pool) -> Iterator[Any]:
-    """Results of fn over indices, in order: in the worker pool, or inline without one."""
-    yield from map(fn, indices) if pool is None else pool.imap(fn, indices)
+@dataclass(frozen=True)
+class UnitRow:
+    """One work unit of the stage (a row of units.csv): which file, which unit, where it ran."""
+
+    dataset: str
+    unit: int  # shard index (perception) or episode index (policy-kind files)
+    node: str
+    images: int  # frames it added to the file
 
 
-def collect_perception(plain: dict, writer: DatasetWriter, pool) -> None:
+def collect_perception(plain: dict, writer: DatasetWriter, pool, log: list[UnitRow]) -> None:
     """Every perception shard in order; the last shard is cut to the requested count."""
     spec = plain["collect"]["perception"]
     shards = range((spec["images"] + spec["shard_size"] - 1) // spec["shard_size"])
     with tqdm(total=spec["images"], unit="img", desc="perception") as bar:
-        for arrays in map_units(units.perception_shard, shards, pool):
+        for shard, (node, arrays) in zip(shards, pool.imap(units.perception_shard, shards)):
             writer.append(arrays)
             bar.update(len(arrays["images"]))
+            log.append(UnitRow("perception", shard, node, len(arrays["images"])))
 
 
-def collect_episodes(plain: dict, writer: DatasetWriter, pool, target: Target) -> dict[str, float]:
+def collect_episodes(
+    plain: dict, writer: DatasetWriter, pool, target: Target, log: list[UnitRow]
+) -> dict[str, float]:
     """Expert episodes in order until the target count; the last episode is cut to fit."""
     batch = 2 * plain["collect"]["workers"]
     episode, passed, total, finished, episodes = 0, 0, 0, 0, 0
@@ -134,13 +141,14 @@ def collect_episodes(plain: dict, writer: DatasetWriter, pool, target: Target) -
         while writer.count < target.images:
             tasks = [(target.episodes, i) for i in range(episode, episode + batch)]
             episode += batch
-            for result in map_units(units.policy_episode, tasks, pool):
+            for (_, index), (node, result) in zip(tasks, pool.imap(units.policy_episode, tasks)):
                 if writer.count >= target.images:
                     break
                 arrays = result["arrays"]
                 keep = min(len(arrays["images"]), target.images - writer.count)
                 writer.append({k: v[:keep] for k, v in arrays.items()})
                 bar.update(keep)
+                log.append(UnitRow(target.name, index, node, keep))
                 episodes += 1
                 passed += result["gates_passed"]
                 total += result["gates_total"]
@@ -197,45 +205,45 @@ def collect_targets(
     cfg: DictConfig, plain: dict, files: list[Target], todo: list[Target], paths: dict[str, Path]
 ) -> None:
     """Write the `todo` targets (reusing the others) inside one stage run."""
-    workers = plain["collect"]["workers"]
     image_size = (plain["sim"]["camera"]["height"], plain["sim"]["camera"]["width"])
-    with tracking.stage_run(cfg, "collect"):
-        pool = None
-        if todo and workers > 1:
-            pool = multiprocessing.get_context("spawn").Pool(workers, units.init_worker, (plain,))
-        elif todo:
-            units.init_worker(plain)  # one world in this process for every unit
-        try:
-            for target in files:
-                path = paths[target.name]
-                if target not in todo:
-                    print(f"{target.name}: reusing {path} (same config; force=true to recollect)")
-                    mlflow.log_metric(f"{target.name}_reused", 1)
-                else:
-                    attrs = {
-                        "seed": plain["collect"]["seed"],
-                        "config": target.config_yaml,
-                        "config_hash": config_hash(target.config_yaml),
+    log: list[UnitRow] = []
+    workers = plain["collect"]["workers"]
+    pool_or_none = (
+        executor.worker_pool(plain, workers, units.init_worker, (plain,))
+        if todo
+        else contextlib.nullcontext()  # every file reused: no world to build
+    )
+    with tracking.stage_run(cfg, "collect"), pool_or_none as pool:
+        for target in files:
+            path = paths[target.name]
+            if target not in todo:
+                print(f"{target.name}: reusing {path} (same config; force=true to recollect)")
+                mlflow.log_metric(f"{target.name}_reused", 1)
+            else:
+                attrs = {
+                    "seed": plain["collect"]["seed"],
+                    "config": target.config_yaml,
+                    "config_hash": config_hash(target.config_yaml),
+                }
+                start = time.perf_counter()
+                with DatasetWriter(path, target.kind, image_size, attrs) as writer:
+                    if target.kind == "perception":
+                        collect_perception(plain, writer, pool, log)
+                    else:
+                        metrics = collect_episodes(plain, writer, pool, target, log)
+                        mlflow.log_metrics(metrics)
+                seconds = time.perf_counter() - start
+                mlflow.log_metrics(
+                    {
+                        f"{target.name}_seconds": seconds,
+                        f"{target.name}_frames_per_s": writer.count / seconds,
+                        f"{target.name}_reused": 0,
                     }
-                    start = time.perf_counter()
-                    with DatasetWriter(path, target.kind, image_size, attrs) as writer:
-                        if target.kind == "perception":
-                            collect_perception(plain, writer, pool)
-                        else:
-                            mlflow.log_metrics(collect_episodes(plain, writer, pool, target))
-                    seconds = time.perf_counter() - start
-                    mlflow.log_metrics(
-                        {
-                            f"{target.name}_seconds": seconds,
-                            f"{target.name}_frames_per_s": writer.count / seconds,
-                            f"{target.name}_reused": 0,
-                        }
-                    )
-                log_dataset(path, target.name, target.kind)
-        finally:
-            if pool is not None:
-                pool.terminate()
-                pool.join()
+                )
+            log_dataset(path, target.name, target.kind)
+        if log:
+            with tempfile.TemporaryDirectory() as tmp:
+                mlflow.log_artifact(str(tables.write_csv(log, Path(tmp) / "units.csv")))
 
 
 def log_dataset(path: Path, name: str, kind: str) -> None:

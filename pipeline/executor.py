@@ -1,0 +1,137 @@
+"""Where independent work units run: inline, in a local process pool (the default), or on Ray.
+
+Collect units and closed-loop flights are seeded by what they carry, so the results do not
+depend on the worker, the node or the order: the same config gives the same datasets and
+flights with `executor=local` and `executor=ray`, on one node or many.
+
+Each worker builds its world once (`init(*init_args)`) and then runs many units, as the local
+pool always did; on Ray the init arguments (config, trained weights) go to the object store
+once and every worker fetches them once. Ray actors restart when their process dies
+(`max_restarts=-1`) and the unit they were running is sent again (`max_task_retries=-1`), so a
+lost worker or node costs time, not results. Ray is imported only when chosen (`pip install -e
+'.[ray]'`); no scheduling of our own beyond handing units to idle workers in order.
+"""
+
+from __future__ import annotations
+
+import functools
+import multiprocessing
+import socket
+from collections.abc import Callable, Iterable, Iterator, Mapping
+from contextlib import contextmanager
+from typing import Any
+
+from pipeline.choices import Executor
+from pipeline.errors import ConfigError
+
+Unit = Any
+Located = tuple[str, Any]  # (node the unit ran on, its result)
+
+
+def node_name() -> str:
+    """The Ray node id (shortened) inside a Ray worker, else this machine's host name."""
+    try:
+        import ray
+    except ImportError:
+        return socket.gethostname()
+    if ray.is_initialized():
+        return ray.get_runtime_context().get_node_id()[:12]
+    return socket.gethostname()
+
+
+def _located(fn: Callable[[Unit], Any], unit: Unit) -> Located:
+    return node_name(), fn(unit)
+
+
+class _Inline:
+    """No worker: the units run here, one after another (workers == 1)."""
+
+    def imap(self, fn: Callable[[Unit], Any], units: Iterable[Unit]) -> Iterator[Located]:
+        return (_located(fn, unit) for unit in units)
+
+
+class _Processes:
+    """The local default: `workers` spawned processes, each with its own world."""
+
+    def __init__(self, workers: int, init: Callable[..., None], init_args: tuple) -> None:
+        self.pool = multiprocessing.get_context("spawn").Pool(workers, init, init_args)
+
+    def imap(self, fn: Callable[[Unit], Any], units: Iterable[Unit]) -> Iterator[Located]:
+        return self.pool.imap(functools.partial(_located, fn), units)
+
+    def close(self) -> None:
+        self.pool.terminate()
+        self.pool.join()
+
+
+class _RayWorker:
+    """One Ray actor: a world built once, then units in turn."""
+
+    def __init__(self, init: Callable[..., None], init_args: tuple) -> None:
+        import torch
+
+        torch.set_num_threads(1)
+        init(*init_args)
+
+    def run(self, fn: Callable[[Unit], Any], unit: Unit) -> Located:
+        return _located(fn, unit)
+
+
+class _Ray:
+    """`workers` Ray actors of one CPU each, fed in order by Ray's ActorPool."""
+
+    def __init__(
+        self, address: str, workers: int, init: Callable[..., None], init_args: tuple
+    ) -> None:
+        try:
+            import ray
+            from ray.util import ActorPool
+        except ImportError:
+            raise ConfigError(
+                "executor=ray needs Ray: pip install -e '.[ray]' (or executor=local)"
+            ) from None
+        self.ray = ray
+        self.started = not ray.is_initialized()
+        if self.started:
+            options: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False}
+            if address:  # join a cluster: "auto" or "ray://host:port"
+                ray.init(address=address, **options)
+            else:  # a local instance of `workers` CPUs, reachable from this machine only
+                ray.init(num_cpus=workers, _node_ip_address="127.0.0.1", **options)
+        actor = ray.remote(num_cpus=1, max_restarts=-1, max_task_retries=-1)(_RayWorker)
+        shared = ray.put(init_args)  # once, not once per worker or per unit
+        self.actors: list[Any] = [actor.remote(init, shared) for _ in range(workers)]
+        self.pool = ActorPool(self.actors)
+
+    def imap(self, fn: Callable[[Unit], Any], units: Iterable[Unit]) -> Iterator[Located]:
+        return self.pool.map(lambda worker, unit: worker.run.remote(fn, unit), list(units))
+
+    def close(self) -> None:
+        for worker in self.actors:
+            self.ray.kill(worker, no_restart=True)
+        if self.started:
+            self.ray.shutdown()
+
+
+@contextmanager
+def worker_pool(
+    settings: Mapping[str, Any], workers: int, init: Callable[..., None], init_args: tuple
+) -> Iterator[_Inline | _Processes | _Ray]:
+    """A pool whose `imap(fn, units)` yields (node, fn(unit)) in the order of `units`.
+
+    `settings` is the config's root (plain or DictConfig): `executor` and `ray.address`.
+    """
+    executor = Executor(settings["executor"])
+    pool: _Inline | _Processes | _Ray
+    if executor == Executor.ray:
+        pool = _Ray(str(settings["ray"]["address"] or ""), workers, init, init_args)
+    elif workers > 1:
+        pool = _Processes(workers, init, init_args)
+    else:
+        init(*init_args)  # one world in this process for every unit
+        pool = _Inline()
+    try:
+        yield pool
+    finally:
+        if not isinstance(pool, _Inline):
+            pool.close()
