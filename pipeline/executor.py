@@ -96,11 +96,15 @@ class _Ray:
             options: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False}
             if address:  # join a cluster: "auto" or "ray://host:port"
                 ray.init(address=address, **options)
-            else:  # a local instance of `workers` CPUs, reachable from this machine only
-                ray.init(num_cpus=workers, _node_ip_address="127.0.0.1", **options)
+            else:  # a local instance of `workers` CPUs
+                # Ray's own servers listen on every interface (2.60 ignores a node IP of
+                # 127.0.0.1); its token authentication, on by default, guards them.
+                ray.init(num_cpus=workers, **options)
         actor = ray.remote(num_cpus=1, max_restarts=-1, max_task_retries=-1)(_RayWorker)
-        shared = ray.put(init_args)  # once, not once per worker or per unit
-        self.actors: list[Any] = [actor.remote(init, shared) for _ in range(workers)]
+        # Once, not once per worker or per unit; held here so that a restarted worker can
+        # fetch it again (Ray frees an object nobody references).
+        self.shared = ray.put(init_args)
+        self.actors: list[Any] = [actor.remote(init, self.shared) for _ in range(workers)]
         self.pool = ActorPool(self.actors)
 
     def imap(self, fn: Callable[[Unit], Any], units: Iterable[Unit]) -> Iterator[Located]:

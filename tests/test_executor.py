@@ -1,0 +1,151 @@
+"""executor=ray against executor=local: the same datasets and flights on one node or two, the
+node of every unit recorded, and a killed Ray worker's flight flown again."""
+
+from __future__ import annotations
+
+import csv
+import io
+import os
+import secrets
+import signal
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import mlflow
+import pytest
+
+from pipeline import closed_loop
+from pipeline.config import as_dict, load_config
+from pipeline.data.schema import content_hash
+from pipeline.stages import collect
+from pipeline.stages import eval as evaluate
+from tests.conftest import tracking_uri
+
+RAY = str(Path(sys.executable).parent / "ray")
+ONE_LEVEL = "eval.levels=[[1.5,2.5]]"  # 5 flights at smoke scale: enough to spread over 2 nodes
+
+
+def flights_csv(uri: str, run_id: str) -> list[dict[str, str]]:
+    with tracking_uri(uri):
+        mlflow.set_tracking_uri(uri)
+        text = mlflow.artifacts.load_text(f"runs:/{run_id}/flights.csv")
+    return list(csv.DictReader(io.StringIO(text)))
+
+
+def without_node(rows: list[dict[str, str]]) -> list[dict[str, str]]:
+    return [{k: v for k, v in r.items() if k != "node"} for r in rows]
+
+
+def test_ray_collect_writes_the_local_datasets(smoke_data, tmp_path):
+    """The smoke collection again on a local Ray instance: byte-identical content hashes."""
+    with tracking_uri(smoke_data["uri"]):
+        paths = collect.main(
+            ["scale=smoke", f"paths.datasets={tmp_path}", "executor=ray", "collect.workers=2"]
+        )
+    assert {n: content_hash(p) for n, p in paths.items()} == {
+        n: content_hash(p) for n, p in smoke_data["paths"].items()
+    }
+    client = mlflow.MlflowClient(smoke_data["uri"])
+    (run,) = client.search_runs(
+        [client.get_experiment_by_name("drone-racing").experiment_id],
+        "tags.stage = 'collect' and params.`executor` = 'ray'",
+    )
+    with tracking_uri(smoke_data["uri"]):
+        mlflow.set_tracking_uri(smoke_data["uri"])
+        units = list(
+            csv.DictReader(
+                io.StringIO(mlflow.artifacts.load_text(f"runs:/{run.info.run_id}/units.csv"))
+            )
+        )
+    assert {u["dataset"] for u in units} == set(paths) and all(u["node"] for u in units)
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture
+def two_node_cluster(monkeypatch):
+    """`ray start --head` and a second `ray start --address`, one CPU each, with a fresh
+    authentication token; stopped afterwards."""
+    env = {"RAY_AUTH_MODE": "token", "RAY_AUTH_TOKEN": secrets.token_hex(32)}
+    env["RAY_USAGE_STATS_ENABLED"] = "0"
+    for key, value in env.items():
+        monkeypatch.setenv(key, value)
+    port = free_port()
+    start = [RAY, "start", "--num-cpus=1", "--disable-usage-stats"]
+    try:
+        subprocess.run(
+            [*start, "--head", f"--port={port}", "--include-dashboard=false"],
+            check=True,
+            capture_output=True,
+        )
+        subprocess.run([*start, f"--address=127.0.0.1:{port}"], check=True, capture_output=True)
+        yield port
+    finally:
+        subprocess.run([RAY, "stop", "--force"], capture_output=True)
+
+
+def latest_eval(uri: str):
+    client = mlflow.MlflowClient(uri)
+    runs = client.search_runs(
+        [client.get_experiment_by_name("drone-racing").experiment_id],
+        "tags.stage = 'eval'",
+        order_by=["attributes.start_time DESC"],
+    )
+    return next(r for r in runs if "mlflow.parentRunId" not in r.data.tags)
+
+
+def test_eval_on_a_two_node_cluster_flies_the_local_flights(smoke_models, two_node_cluster):
+    """As a user would: the smoke eval with `executor=ray ray.address=auto` in its own process
+    (the cluster's token in its environment), against the local pool in this one."""
+    overrides = [*smoke_models["overrides"], ONE_LEVEL, "eval.workers=2"]
+    with tracking_uri(smoke_models["uri"]):
+        local = evaluate.main([*overrides, "executor=local"])
+    env = {**os.environ, "MLFLOW_TRACKING_URI": smoke_models["uri"]}
+    command = [sys.executable, "-m", "pipeline.stages.eval", *overrides]
+    subprocess.run([*command, "executor=ray", "ray.address=auto"], check=True, env=env)
+    on_ray = latest_eval(smoke_models["uri"])
+    assert on_ray.data.params["executor"] == "ray"
+    local_rows = flights_csv(smoke_models["uri"], local.run_id)
+    ray_rows = flights_csv(smoke_models["uri"], on_ray.info.run_id)
+    assert len(ray_rows) == 5 and without_node(ray_rows) == without_node(local_rows)
+    assert len({r["node"] for r in ray_rows}) == 2  # both nodes flew
+    assert {r["node"] for r in local_rows} == {socket.gethostname()}
+
+
+def ray_worker_pids() -> set[int]:
+    found = subprocess.run(["pgrep", "-f", "ray::_RayWorker"], capture_output=True, text=True)
+    return {int(p) for p in found.stdout.split()}
+
+
+def test_a_killed_ray_worker_is_restarted_and_its_flight_flown_again(smoke_models):
+    """SIGKILL one Ray worker after the first flight of a smoke eval: every flight still comes
+    back, equal to the local pool's, and a new worker process took the dead one's place."""
+    cfg = load_config([*smoke_models["overrides"], ONE_LEVEL, "executor=ray"])
+    specs = closed_loop.model_specs(cfg)
+    with tracking_uri(smoke_models["uri"]):
+        encoder, heads, _ = closed_loop.load_trained(cfg, specs)
+    jobs = closed_loop.make_jobs(list(cfg.eval.models), [[1.5, 2.5]], 1, 2, cfg.eval.seed)
+    plain = as_dict(cfg)
+
+    def outcome(results):
+        return [(r.job, r.flight.gates_passed, r.flight.ending) for r in results]
+
+    local = outcome(
+        closed_loop.run_jobs({**plain, "executor": "local"}, jobs, 2, encoder, heads, specs)
+    )
+    results, before, after = [], set(), set()
+    for result in closed_loop.run_jobs(plain, jobs, 2, encoder, heads, specs):
+        results.append(result)
+        if len(results) == 1:
+            before = ray_worker_pids()
+            assert len(before) == 2
+            os.kill(min(before), signal.SIGKILL)
+        after |= ray_worker_pids()
+    assert outcome(results) == local and len(results) == len(jobs) == 10
+    assert after - before, "no worker replaced the killed one"
