@@ -13,7 +13,14 @@ from pathlib import Path
 import mlflow
 from omegaconf import OmegaConf
 
-from benchmarks import collect_speed, dataset_speed, policy_speed, response, training_speed
+from benchmarks import (
+    collect_speed,
+    dataset_speed,
+    executor_speed,
+    policy_speed,
+    response,
+    training_speed,
+)
 from pipeline import cli, tables, tracking
 from pipeline.config import as_dict, load_config
 
@@ -29,6 +36,7 @@ GOALS = {  # metric: (goal, higher is better)
     "head_naive_vs_batched_ui5": (10.0, True),
     "step_vy_rise63_stock_vs_tuned": (2.0, True),
     "digest_recomputed_vs_stored": (10.0, True),
+    "flights_ray_vs_local": (0.9, True),
 }
 
 
@@ -59,6 +67,7 @@ def main(overrides: list[str]) -> dict[str, float]:
         results.update(policy_speed.latency(plain))
         results.update(policy_speed.closed_loop_speed(plain, results["pyflyt_sim_s_per_wall_s"]))
         results.update(policy_speed.gates_per_policy_ms(cfg))
+        results.update(executor_speed.run(plain))
         mlflow.log_metrics(results)
         mlflow.log_dict(results, "bench.json")
         rows = [goal_row(name, value) for name, value in results.items()]

@@ -27,6 +27,11 @@ vae_run_id: null        # train-ensemble / eval: use this train-vae run instead 
 executor: local
 ray:
   address: ""           # "" = start a local Ray instance; auto or ray://host:port = join a cluster
+# Lightning's devices for the trainings. Several GPUs: trainer.devices=4 trainer.strategy=ddp
+# (Lightning's DistributedDataParallel); never run by this project's tests (no GPU here).
+trainer:
+  devices: 1
+  strategy: auto
 paths:
   datasets: datasets/${scale.name}
 

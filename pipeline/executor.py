@@ -100,6 +100,8 @@ class _Ray:
                 # Ray's own servers listen on every interface (2.60 ignores a node IP of
                 # 127.0.0.1); its token authentication, on by default, guards them.
                 ray.init(num_cpus=workers, **options)
+        # One CPU per worker: more workers than the cluster's CPUs would wait forever.
+        workers = max(1, min(workers, int(ray.cluster_resources().get("CPU", 1))))
         actor = ray.remote(num_cpus=1, max_restarts=-1, max_task_retries=-1)(_RayWorker)
         # Once, not once per worker or per unit; held here so that a restarted worker can
         # fetch it again (Ray frees an object nobody references).

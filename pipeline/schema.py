@@ -404,6 +404,17 @@ class Ray:
 
 
 @dataclass
+class Trainer:
+    """Lightning's device settings for train-vae and train-ensemble (dagger, study)."""
+
+    devices: int = MISSING
+    strategy: str = MISSING  # a Lightning strategy name: auto, ddp, ...
+
+    def __post_init__(self) -> None:
+        at_least_one(self, "trainer", "devices")
+
+
+@dataclass
 class Paths:
     datasets: str = MISSING
 
@@ -435,6 +446,7 @@ class Config:
     vae_run_id: Optional[str] = MISSING  # a train-vae run id or a path; null = the latest
     executor: Executor = MISSING
     ray: Ray = MISSING
+    trainer: Trainer = MISSING
     paths: Paths = MISSING
     normalisation: Normalisation = MISSING
 

@@ -146,7 +146,8 @@ class TrainingRun:
         trainer = L.Trainer(
             max_epochs=epochs,
             accelerator="auto",
-            devices=1,
+            devices=self.cfg.trainer.devices,
+            strategy=self.cfg.trainer.strategy,
             precision=precision,
             logger=logger,
             callbacks=[best, EpochSeed(seed), Throughput(throughput)],

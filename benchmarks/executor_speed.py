@@ -1,0 +1,96 @@
+"""executor=ray (a local instance of 2 CPUs) against the local process pool, in the same run.
+
+- flights per wall second: the same expert flights (one lap, nominal and noisy tracks) through
+  `closed_loop.run_jobs` with two workers each, worker start-up included and Ray's instance
+  started beforehand (a stage on a cluster joins a running one); goal >= 0.9x. Beside it the
+  time to the first flight (workers started, worlds built) and the rate after it;
+- per-unit overhead in ms: a unit that does nothing, through each executor's `imap`.
+Medians over repeats.
+"""
+
+from __future__ import annotations
+
+import statistics
+import time
+from typing import Any
+
+from pipeline import closed_loop, executor
+
+WORKERS = 2
+
+
+def _no_world() -> None:
+    """A worker with nothing to build (the overhead measurement)."""
+
+
+def _nothing(unit: int) -> int:
+    return unit
+
+
+def _median(fn, repeats: int) -> float:
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - start)
+    return statistics.median(times)
+
+
+def run(plain: dict[str, Any], flights: int = 12, units: int = 400, repeats: int = 3) -> dict:
+    import ray
+
+    one_lap = {**plain, "track": {**plain["track"], "laps": 1}}
+    settings = {kind: {**one_lap, "executor": kind} for kind in ("local", "ray")}
+    levels = [[0.0, 0.0], [1.0, 2.0]]
+    jobs = closed_loop.make_jobs(["expert"], levels, flights // len(levels), 1, seed=7)
+
+    def fly(kind: str) -> tuple[float, float]:
+        """(seconds to the first flight: workers started and worlds built, seconds in all)."""
+        start, first, done = time.perf_counter(), 0.0, 0
+        for _ in closed_loop.run_jobs(settings[kind], jobs, WORKERS, None, {}, {}):
+            first, done = first or time.perf_counter() - start, done + 1
+        assert done == len(jobs)
+        return first, time.perf_counter() - start
+
+    def per_unit(kind: str) -> float:
+        """Seconds per unit of a started pool (start-up excluded)."""
+        with executor.worker_pool(settings[kind], WORKERS, _no_world, ()) as pool:
+
+            def feed() -> None:
+                assert sum(1 for _ in pool.imap(_nothing, range(units))) == units
+
+            feed()  # warm-up
+            return _median(feed, repeats) / units
+
+    start = time.perf_counter()
+    ray.init(num_cpus=WORKERS, include_dashboard=False, log_to_driver=False)
+    ray_init_s = time.perf_counter() - start
+    try:
+        runs = {kind: [fly(kind) for _ in range(repeats)] for kind in settings}
+        overhead = {kind: per_unit(kind) for kind in settings}
+    finally:
+        ray.shutdown()
+    total = {kind: statistics.median(t for _, t in r) for kind, r in runs.items()}
+    first = {kind: statistics.median(f for f, _ in r) for kind, r in runs.items()}
+    steady = {
+        kind: statistics.median((t - f) / (len(jobs) - 1) for f, t in r) for kind, r in runs.items()
+    }
+    return {
+        "flights_per_s_local": len(jobs) / total["local"],
+        "flights_per_s_ray": len(jobs) / total["ray"],
+        "flights_ray_vs_local": total["local"] / total["ray"],
+        "flights_ray_vs_local_after_first": steady["local"] / steady["ray"],
+        "first_flight_s_local": first["local"],
+        "first_flight_s_ray": first["ray"],
+        "unit_overhead_ms_local": 1e3 * overhead["local"],
+        "unit_overhead_ms_ray": 1e3 * overhead["ray"],
+        "ray_init_s": ray_init_s,
+    }
+
+
+if __name__ == "__main__":
+    import json
+
+    from pipeline.config import as_dict, load_config
+
+    print(json.dumps(run(as_dict(load_config())), indent=1))
