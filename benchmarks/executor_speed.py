@@ -14,6 +14,7 @@ import statistics
 import time
 from typing import Any
 
+from benchmarks.timing import median_seconds
 from pipeline import closed_loop, executor
 
 WORKERS = 2
@@ -25,15 +26,6 @@ def _no_world() -> None:
 
 def _nothing(unit: int) -> int:
     return unit
-
-
-def _median(fn, repeats: int) -> float:
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-    return statistics.median(times)
 
 
 def run(plain: dict[str, Any], flights: int = 12, units: int = 400, repeats: int = 3) -> dict:
@@ -59,8 +51,7 @@ def run(plain: dict[str, Any], flights: int = 12, units: int = 400, repeats: int
             def feed() -> None:
                 assert sum(1 for _ in pool.imap(_nothing, range(units))) == units
 
-            feed()  # warm-up
-            return _median(feed, repeats) / units
+            return median_seconds(feed, repeats, warmup=1) / units
 
     start = time.perf_counter()
     ray.init(num_cpus=WORKERS, include_dashboard=False, log_to_driver=False)

@@ -14,7 +14,7 @@ import tempfile
 import time
 from collections import defaultdict
 from collections.abc import Iterator, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -60,7 +60,9 @@ EXPERT = "expert"
 
 
 @dataclass(frozen=True)
-class Job:
+class Flown:
+    """Which flight: the model, its training seed, the track and trial (the seeds it carries)."""
+
     model: str
     seed: int  # index of the training seed of the model's networks (0 for the expert)
     level: int
@@ -70,6 +72,10 @@ class Job:
     trial: int
     track_seed: int
     episode_seed: int
+
+
+@dataclass(frozen=True)
+class Job(Flown):
     record: bool = False  # also return the visited frames, labelled by the expert (DAgger)
 
 
@@ -455,18 +461,9 @@ def table_rows(
 
 
 @dataclass(frozen=True)
-class FlightRow:
-    """One row of flights.csv: where and why a flight ended, to study failures later."""
+class FlightRow(Flown):
+    """One row of flights.csv: which flight, where and why it ended, to study failures later."""
 
-    model: str
-    seed: int
-    level: int
-    radius_noise: float
-    height_noise: float
-    track: int
-    trial: int
-    track_seed: int
-    episode_seed: int
     gates_passed: int
     ending: str  # an Ending value, or "unfinished"
     crashed: int
@@ -480,27 +477,19 @@ class FlightRow:
 
     @classmethod
     def of(cls, r: FlightResult) -> FlightRow:
-        job, flight, offset = r.job, r.flight, r.end_offset
+        flight, offset = r.flight, r.end_offset
         return cls(
-            job.model,
-            job.seed,
-            job.level,
-            job.radius_noise,
-            job.height_noise,
-            job.track,
-            job.trial,
-            job.track_seed,
-            job.episode_seed,
-            flight.gates_passed,
-            flight.ending_name,
-            int(flight.crashed),
-            round(flight.sim_time_s, 3),
-            "" if flight.lap_time_s is None else round(flight.lap_time_s, 3),
-            round(flight.command_change, 4),
-            round(float(offset[0]), 3),
-            round(float(offset[1]), 3),
-            round(float(offset[2]), 3),
-            r.node,
+            **{f.name: getattr(r.job, f.name) for f in fields(Flown)},
+            gates_passed=flight.gates_passed,
+            ending=flight.ending_name,
+            crashed=int(flight.crashed),
+            sim_time_s=round(flight.sim_time_s, 3),
+            lap_time_s="" if flight.lap_time_s is None else round(flight.lap_time_s, 3),
+            command_change=round(flight.command_change, 4),
+            end_along_m=round(float(offset[0]), 3),
+            end_lateral_m=round(float(offset[1]), 3),
+            end_vertical_m=round(float(offset[2]), 3),
+            node=r.node,
         )
 
 
