@@ -55,7 +55,8 @@ def distinct(values: list, name: str, what: str = "values") -> None:
     if not values:
         raise ConfigError(f"{name} must name at least one of its {what}, got []")
     if len(set(values)) != len(values):
-        raise ConfigError(f"{name} names a value twice: {[str(v) for v in values]!r}")
+        shown = [getattr(v, "value", v) for v in values]  # enums as the strings users wrote
+        raise ConfigError(f"{name} names a value twice: {shown!r}")
 
 
 def interval(values: list[float], name: str) -> None:

@@ -138,7 +138,7 @@ def test_existing_dataset_is_reused(smoke_data, tmp_path, mlflow_store):
     [
         ("collect.policy.radius_noise=-1", "non-negative"),
         ("track.num_gates=0", "at least 2 gates"),
-        ("collect.nonsense=3", "bad config override"),
+        ("collect.nonsense=3", "unknown config key collect.nonsense"),
         ("collect.perception.images=0", "at least 1"),
         ("collect.heldout.images=0", "at least 1"),
         ("collect.heldout.levels=[[1.0]]", "pairs"),

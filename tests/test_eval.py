@@ -119,7 +119,7 @@ def test_expert_flies_every_level(smoke_eval):
     [
         ("eval.samples=0", "eval.samples must be at least 1"),
         ("eval.models=[BC,wizard]", "unknown eval.models"),
-        ("eval.levels=[[1.0]]", "two non-negative numbers"),
+        ("eval.levels=[[1.0]]", "pairs of numbers, got \\[1.0\\]"),
         ("eval.levels=[[1.0,-2.0]]", "non-negative"),
         ("eval.members=9", "eval.members must be in 1..5"),
         ("eval.failure_window_s=0", "must be positive"),

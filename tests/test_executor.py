@@ -100,22 +100,29 @@ def latest_eval(uri: str):
     return next(r for r in runs if "mlflow.parentRunId" not in r.data.tags)
 
 
-def test_eval_on_a_two_node_cluster_flies_the_local_flights(smoke_models, two_node_cluster):
+@pytest.fixture(scope="module")
+def local_flights(smoke_models) -> list[dict[str, str]]:
+    """flights.csv of the one-level smoke eval on the local pool: what Ray must reproduce."""
+    with tracking_uri(smoke_models["uri"]):
+        local = evaluate.main([*smoke_models["overrides"], ONE_LEVEL, "executor=local"])
+    return flights_csv(smoke_models["uri"], local.run_id)
+
+
+def test_eval_on_a_two_node_cluster_flies_the_local_flights(
+    smoke_models, local_flights, two_node_cluster
+):
     """As a user would: the smoke eval with `executor=ray ray.address=auto` in its own process
     (the cluster's token in its environment), against the local pool in this one."""
     overrides = [*smoke_models["overrides"], ONE_LEVEL, "eval.workers=2"]
-    with tracking_uri(smoke_models["uri"]):
-        local = evaluate.main([*overrides, "executor=local"])
     env = {**os.environ, "MLFLOW_TRACKING_URI": smoke_models["uri"]}
     command = [sys.executable, "-m", "pipeline.stages.eval", *overrides]
     subprocess.run([*command, "executor=ray", "ray.address=auto"], check=True, env=env)
     on_ray = latest_eval(smoke_models["uri"])
     assert on_ray.data.params["executor"] == "ray"
-    local_rows = flights_csv(smoke_models["uri"], local.run_id)
     ray_rows = flights_csv(smoke_models["uri"], on_ray.info.run_id)
-    assert len(ray_rows) == 5 and without_node(ray_rows) == without_node(local_rows)
+    assert len(ray_rows) == 5 and without_node(ray_rows) == without_node(local_flights)
     assert len({r["node"] for r in ray_rows}) == 2  # both nodes flew
-    assert {r["node"] for r in local_rows} == {socket.gethostname()}
+    assert {r["node"] for r in local_flights} == {socket.gethostname()}
 
 
 def ray_worker_pids() -> set[int]:
@@ -123,22 +130,19 @@ def ray_worker_pids() -> set[int]:
     return {int(p) for p in found.stdout.split()}
 
 
-def test_a_killed_ray_worker_is_restarted_and_its_flight_flown_again(smoke_models):
-    """SIGKILL one Ray worker after the first flight of a smoke eval: every flight still comes
-    back, equal to the local pool's, and a new worker process took the dead one's place."""
+def test_a_killed_ray_worker_is_restarted_and_its_flight_flown_again(smoke_models, local_flights):
+    """SIGKILL one Ray worker after the first flight of the smoke eval's flights: every flight
+    still comes back, equal to the local pool's, and a new worker process took the dead one's
+    place."""
     cfg = load_config([*smoke_models["overrides"], ONE_LEVEL, "executor=ray"])
     specs = closed_loop.model_specs(cfg)
     with tracking_uri(smoke_models["uri"]):
         encoder, heads, _ = closed_loop.load_trained(cfg, specs)
-    jobs = closed_loop.make_jobs(list(cfg.eval.models), [[1.5, 2.5]], 1, 2, cfg.eval.seed)
-    plain = as_dict(cfg)
-
-    def outcome(results):
-        return [(r.job, r.flight.gates_passed, r.flight.ending) for r in results]
-
-    local = outcome(
-        closed_loop.run_jobs({**plain, "executor": "local"}, jobs, 2, encoder, heads, specs)
+    protocol = closed_loop.Protocol.of_eval(cfg)
+    jobs = closed_loop.make_jobs(
+        list(cfg.eval.models), [[1.5, 2.5]], protocol.tracks, protocol.trials, protocol.seed
     )
+    plain = as_dict(cfg)
     results, before, after = [], set(), set()
     for result in closed_loop.run_jobs(plain, jobs, 2, encoder, heads, specs):
         results.append(result)
@@ -147,5 +151,7 @@ def test_a_killed_ray_worker_is_restarted_and_its_flight_flown_again(smoke_model
             assert len(before) == 2
             os.kill(min(before), signal.SIGKILL)
         after |= ray_worker_pids()
-    assert outcome(results) == local and len(results) == len(jobs) == 10
+    flown = [(r.job.model, str(r.flight.gates_passed), r.flight.ending_name) for r in results]
+    assert flown == [(f["model"], f["gates_passed"], f["ending"]) for f in local_flights]
+    assert len(results) == len(jobs) == 5
     assert after - before, "no worker replaced the killed one"

@@ -77,9 +77,9 @@ def test_study_tables_parse_with_numeric_columns(smoke_study):
 @pytest.mark.parametrize(
     "override,match",
     [
-        ("study.seeds=[]", "non-empty list"),
+        ("study.seeds=[]", "study.seeds must name at least one"),
         ("study.datasets=[]", "study.datasets"),
-        ("study.seeds=[0,0]", "repeats a seed"),
+        ("study.seeds=[0,0]", r"study.seeds names a value twice: \[0, 0\]"),
         ("study.tracks=1", "at least 2"),
         ("study.trials=0", "at least 1"),
         ("eval.comparisons=[[BC,wizard]]", "eval.comparisons"),

@@ -103,7 +103,7 @@ def get(url: str, **query: str) -> dict:
 def test_ui_shows_registered_models_datasets_system_metrics_and_config(server):
     """The Models tab: the flying policy by alias, its version pointing at its train-ensemble
     run; that run's dataset inputs with digests and its config.yaml; the CM-VAE by alias, its
-    train-vae run with system metrics (the smoke policy trainings end within one sample)."""
+    train-vae run; system metrics of a stage run."""
     api = f"{server}/api/2.0/mlflow"
     version = get(
         f"{api}/registered-models/alias", name="drone-racing-ensemble", alias="smoke-latest"
@@ -119,5 +119,15 @@ def test_ui_shows_registered_models_datasets_system_metrics_and_config(server):
     cmvae = get(f"{api}/registered-models/alias", name="drone-racing-cmvae", alias="smoke-latest")
     vae_run = get(f"{api}/runs/get", run_id=cmvae["model_version"]["run_id"])["run"]
     assert {t["key"]: t["value"] for t in vae_run["data"]["tags"]}["stage"] == "train-vae"
-    metrics = {m["key"] for m in vae_run["data"]["metrics"]}
+    # System metrics: on the collect run (~30 s). A smoke training lasts a few seconds and
+    # MLflow's monitor may log its first sample after the run ended (seen in CI: 5 s, none).
+    experiment = get(f"{api}/experiments/get-by-name", experiment_name="drone-racing")
+    collect_runs = post(
+        f"{api}/runs/search",
+        {
+            "experiment_ids": [experiment["experiment"]["experiment_id"]],
+            "filter": "tags.stage = 'collect'",
+        },
+    )["runs"]
+    metrics = {m["key"] for r in collect_runs for m in r["data"].get("metrics", [])}
     assert "system/cpu_utilization_percentage" in metrics

@@ -99,5 +99,5 @@ def test_bad_input(tmp_path, mlflow_store):
         train_vae.main(["scale=smoke", f"paths.datasets={tmp_path}"])
     with pytest.raises(ConfigError, match="latent_dim must be at least 1"):
         train_vae.main(["scale=smoke", "vae.latent_dim=0"])
-    with pytest.raises(ConfigError, match="vae.decoder takes one of light, reference; got 'huge'"):
+    with pytest.raises(ConfigError, match="vae.decoder takes one of light, reference, got 'huge'"):
         train_vae.main(["scale=smoke", "vae.decoder=huge"])
