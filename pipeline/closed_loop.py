@@ -41,12 +41,10 @@ from pipeline.models.predictive import (
 )
 from pipeline.models.quality import auroc
 from pipeline.models.store import (
-    CMVAE_WEIGHTS,
     build_head,
     cmvae_from_payload,
-    find_run,
+    load_cmvae_payload,
     load_policy_payload,
-    load_weights,
 )
 from pipeline.plotting import plt, save
 from pipeline.seeding import derive_seed
@@ -123,14 +121,13 @@ def load_trained(
     (eval.bc_run_id and eval.ensemble_run_id for the latent heads). A head without an id is
     the latest finished run of its kind and inputs; a missing run names the make target.
     """
-    vae_run = find_run(cfg, "train-vae", cfg.vae_run_id, "make train-vae")
-    encoder_payload = load_weights(vae_run.info.run_id, CMVAE_WEIGHTS)
+    encoder_payload, vae_run_id = load_cmvae_payload(cfg, cfg.vae_run_id)
     if run_ids is None:
         run_ids = [
             {("bc", LATENT): cfg.eval.bc_run_id, ("ensemble", LATENT): cfg.eval.ensemble_run_id}
         ]
     needed = sorted({(spec.head, spec.inputs) for spec in specs.values()})
-    heads, lineage = {}, {"lineage.vae_run_id": vae_run.info.run_id}
+    heads, lineage = {}, {"lineage.vae_run_id": vae_run_id}
     for index, ids in enumerate(run_ids):
         for kind, inputs in needed:
             run_id, payload = load_policy_payload(cfg, kind, inputs, ids.get((kind, inputs)))

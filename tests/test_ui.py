@@ -40,10 +40,12 @@ def server_command(kind: str, port: int, uri: str, tmp_path: Path) -> tuple[list
     return ["make", "-o", "setup", "-o", ".venv/.installed-stamp", "ui", f"UI_PORT={port}"], folder
 
 
-@pytest.fixture(params=["mlflow", "make ui"])
-def server(request, smoke_models, tmp_path):
+@pytest.fixture(scope="module", params=["mlflow", "make ui"])
+def server(request, smoke_models, tmp_path_factory):
+    """One server of each kind for the module's tests (each start takes ~10 s)."""
     port = free_port()
-    command, cwd = server_command(request.param, port, smoke_models["uri"], tmp_path)
+    folder = tmp_path_factory.mktemp("ui")
+    command, cwd = server_command(request.param, port, smoke_models["uri"], folder)
     proc = subprocess.Popen(
         command,
         cwd=cwd,

@@ -27,11 +27,9 @@ from pipeline.models.inputs import inputs_tag, policy_inputs
 from pipeline.models.mixture import mixture_moments
 from pipeline.models.policy_module import PolicyModule, sample_latent
 from pipeline.models.store import (
-    CMVAE_WEIGHTS,
     POLICY_WEIGHTS,
     cmvae_from_payload,
-    find_run,
-    load_weights,
+    load_cmvae_payload,
     save_weights,
 )
 from pipeline.sim.geometry import COMMAND_FIELDS, COMMAND_UNITS
@@ -64,8 +62,7 @@ def train_policies(cfg: DictConfig, parent_run_id: str | None = None) -> dict[st
     MLflow run; returns {kind: run id}. A finished run with the same config, encoder and data
     is reused unless force=true; `parent_run_id` nests the runs under another stage's run."""
     paths = validate(cfg)
-    vae_run_id = find_run(cfg, "train-vae", cfg.vae_run_id, "make train-vae").info.run_id
-    encoder_payload = load_weights(vae_run_id, CMVAE_WEIGHTS)
+    encoder_payload, vae_run_id = load_cmvae_payload(cfg, cfg.vae_run_id)
     encoder = cmvae_from_payload(encoder_payload)
     if encoder.latent_dim != cfg.vae.latent_dim:
         raise ConfigError(

@@ -85,10 +85,16 @@ def find_run(
     return latest
 
 
+def load_cmvae_payload(cfg: DictConfig, vae_run_id: str | None = None) -> tuple[dict, str]:
+    """(weights payload, run id) of the latest finished train-vae run, or of `vae_run_id`."""
+    run_id = find_run(cfg, "train-vae", vae_run_id, "make train-vae").info.run_id
+    return load_weights(run_id, CMVAE_WEIGHTS), run_id
+
+
 def load_cmvae(cfg: DictConfig, vae_run_id: str | None = None) -> tuple[CMVAE, str]:
     """The trained CM-VAE of the latest finished train-vae run (or `vae_run_id`), in eval mode."""
-    run = find_run(cfg, "train-vae", vae_run_id, "make train-vae")
-    return cmvae_from_payload(load_weights(run.info.run_id, CMVAE_WEIGHTS)), run.info.run_id
+    payload, run_id = load_cmvae_payload(cfg, vae_run_id)
+    return cmvae_from_payload(payload), run_id
 
 
 def cmvae_from_payload(payload: dict) -> CMVAE:
