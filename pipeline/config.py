@@ -67,19 +67,15 @@ def _one_line(error: BaseException) -> str:
         if index:
             shown += f" at [{index}"
         if "not in struct" in first or "not found" in first.lower() or wanted is None:
-            return f"unknown config key {key}; keys and defaults: conf/"
+            return _unknown(key)
         if "does not support deletion" in first or "Missing mandatory value" in first:
             return f"config key {key} cannot be removed; every key is required (conf/)"
         if "not Optional" in first:
             return f"{key} must not be null; it takes {wanted} (conf/)"
         return f"{key} takes {wanted}{shown} (see conf/)"
     first = str(error).strip().splitlines()[0]
-    if first.startswith("Could not override") or "not in struct" in first:
-        name = first.split("'")[1] if "'" in first else first
-        return f"unknown config key {name}; keys and defaults: conf/"
-    if first.startswith("Could not append to config"):
-        name = first.split("'")[1] if "'" in first else first
-        return f"unknown config key {name}; keys and defaults: conf/"
+    if first.startswith(("Could not override", "Could not append")) or "not in struct" in first:
+        return _unknown(first.split("'")[1] if "'" in first else first)
     if first.startswith("Ambiguous value"):
         return (
             f"bad config override: {first} (a comma list is a sweep: "
@@ -88,13 +84,17 @@ def _one_line(error: BaseException) -> str:
     return f"bad config override: {first}; keys and defaults: conf/"
 
 
+def _unknown(key: str) -> str:
+    return f"unknown config key {key}; keys and defaults: conf/"
+
+
 def _refuse_added_keys(node: DictConfig, hint: Any, prefix: str = "") -> None:
     """`+key=value` adds a key past the schema (Hydra opens the struct flag to add it)."""
     fields = typing.get_type_hints(hint)
     for key in map(str, node):
         name = f"{prefix}{key}"
         if key not in fields:
-            raise ConfigError(f"unknown config key {name}; keys and defaults: conf/")
+            raise ConfigError(_unknown(name))
         if dataclasses.is_dataclass(fields[key]) and OmegaConf.is_dict(node[key]):
             _refuse_added_keys(node[key], fields[key], f"{name}.")
 
@@ -109,7 +109,7 @@ def expected(key: str) -> str | None:
     hint: Any = schema.Config
     for part in key.split("."):
         if not dataclasses.is_dataclass(hint):
-            return "a value" if _origin(hint) is dict else None
+            return "a value" if typing.get_origin(hint) is dict else None
         hints = typing.get_type_hints(hint)
         if part not in hints:
             return None
@@ -117,17 +117,13 @@ def expected(key: str) -> str | None:
     return article(_describe(hint))
 
 
-def _origin(hint: Any) -> Any:
-    return typing.get_origin(hint)
-
-
 def _describe(hint: Any) -> str:
     args = [a for a in typing.get_args(hint) if a is not type(None)]
-    if _origin(hint) is typing.Union:
+    if typing.get_origin(hint) is typing.Union:
         return _describe(args[0])
-    if _origin(hint) is list:
+    if typing.get_origin(hint) is list:
         return f"list of {_describe(args[0])}"
-    if _origin(hint) is dict:
+    if typing.get_origin(hint) is dict:
         return "mapping"
     if isinstance(hint, type) and issubclass(hint, enum.Enum):
         return f"one of {', '.join(m.value for m in hint)}"
