@@ -73,12 +73,13 @@ class _RayWorker:
         torch.set_num_threads(1)
         init(*init_args)
 
-    def run(self, fn: Callable[[Unit], Any], unit: Unit) -> Located:
-        return _located(fn, unit)
+    def run(self, fn: Callable[[Unit], Any], indexed: tuple[int, Unit]) -> tuple[int, Located]:
+        index, unit = indexed
+        return index, _located(fn, unit)
 
 
 class _Ray:
-    """`workers` Ray actors of one CPU each, fed in order by Ray's ActorPool."""
+    """`workers` Ray actors of one CPU each, fed by Ray's ActorPool."""
 
     def __init__(
         self, address: str, workers: int, init: Callable[..., None], init_args: tuple
@@ -110,7 +111,21 @@ class _Ray:
         self.pool = ActorPool(self.actors)
 
     def imap(self, fn: Callable[[Unit], Any], units: Iterable[Unit]) -> Iterator[Located]:
-        return self.pool.map(lambda worker, unit: worker.run.remote(fn, unit), list(units))
+        """Results in the order of `units`; each worker takes the next unit as soon as it is free.
+
+        ActorPool.map keeps a finished worker idle until every result before its own has been
+        consumed (a long flight holds the other worker back), so the pool is drained unordered
+        and the results are put back in order here.
+        """
+        done: dict[int, Located] = {}
+        following = 0
+        for index, located in self.pool.map_unordered(
+            lambda worker, indexed: worker.run.remote(fn, indexed), list(enumerate(units))
+        ):
+            done[index] = located
+            while following in done:
+                yield done.pop(following)
+                following += 1
 
     def close(self) -> None:
         for worker in self.actors:

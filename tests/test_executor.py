@@ -11,6 +11,7 @@ import signal
 import socket
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import mlflow
@@ -131,9 +132,9 @@ def ray_worker_pids() -> set[int]:
 
 
 def test_a_killed_ray_worker_is_restarted_and_its_flight_flown_again(smoke_models, local_flights):
-    """SIGKILL one Ray worker after the first flight of the smoke eval's flights: every flight
-    still comes back, equal to the local pool's, and a new worker process took the dead one's
-    place."""
+    """SIGKILL both Ray workers after the first flight of the smoke eval's flights (so the one
+    flying is hit, whichever it is): new worker processes take their place and every flight
+    still comes back, equal to the local pool's."""
     cfg = load_config([*smoke_models["overrides"], ONE_LEVEL, "executor=ray"])
     specs = closed_loop.model_specs(cfg)
     with tracking_uri(smoke_models["uri"]):
@@ -149,9 +150,13 @@ def test_a_killed_ray_worker_is_restarted_and_its_flight_flown_again(smoke_model
         if len(results) == 1:
             before = ray_worker_pids()
             assert len(before) == 2
-            os.kill(min(before), signal.SIGKILL)
-        after |= ray_worker_pids()
+            for pid in before:
+                os.kill(pid, signal.SIGKILL)
+            deadline = time.monotonic() + 120
+            while not after and time.monotonic() < deadline:  # Ray restarts them
+                after = ray_worker_pids() - before
+                time.sleep(0.2)
     flown = [(r.job.model, str(r.flight.gates_passed), r.flight.ending_name) for r in results]
     assert flown == [(f["model"], f["gates_passed"], f["ending"]) for f in local_flights]
     assert len(results) == len(jobs) == 5
-    assert after - before, "no worker replaced the killed one"
+    assert after, "no worker replaced the killed ones"
