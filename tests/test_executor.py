@@ -17,7 +17,7 @@ from pathlib import Path
 import mlflow
 import pytest
 
-from pipeline import closed_loop
+from pipeline import closed_loop, executor
 from pipeline.config import as_dict, load_config
 from pipeline.data.schema import content_hash
 from pipeline.stages import collect
@@ -160,3 +160,33 @@ def test_a_killed_ray_worker_is_restarted_and_its_flight_flown_again(smoke_model
     assert flown == [(f["model"], f["gates_passed"], f["ending"]) for f in local_flights]
     assert len(results) == len(jobs) == 5
     assert after, "no worker replaced the killed ones"
+
+
+def _no_world() -> None:
+    """A worker with nothing to build."""
+
+
+def _sleep_then_return(unit: float) -> tuple[float, int]:
+    time.sleep(unit)
+    return unit, os.getpid()
+
+
+@pytest.mark.slow
+def test_ray_results_come_in_unit_order_and_no_worker_waits_for_a_slower_one():
+    """Units that finish out of order come back in the order given, and while one worker runs
+    the long first unit the other runs all the short ones (Ray's ordered ActorPool.map would
+    hold it idle after its first short unit until the long one's result had been taken)."""
+    import ray
+
+    units = [1.5, 0.1, 0.1, 0.1, 0.1, 0.1]
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    try:
+        settings = {"executor": "ray", "ray": {"address": ""}}
+        with executor.worker_pool(settings, 2, _no_world, ()) as pool:
+            list(pool.imap(_sleep_then_return, [0.0, 0.0]))  # both actors started
+            results = [result for _, result in pool.imap(_sleep_then_return, units)]
+    finally:
+        ray.shutdown()
+    assert [unit for unit, _ in results] == units
+    long_worker = results[0][1]
+    assert all(pid != long_worker for _, pid in results[1:]), results
