@@ -118,14 +118,14 @@ class _Ray:
         and the results are put back in order here.
         """
         done: dict[int, Located] = {}
-        following = 0
+        next_index = 0
         for index, located in self.pool.map_unordered(
             lambda worker, indexed: worker.run.remote(fn, indexed), list(enumerate(units))
         ):
             done[index] = located
-            while following in done:
-                yield done.pop(following)
-                following += 1
+            while next_index in done:
+                yield done.pop(next_index)
+                next_index += 1
 
     def close(self) -> None:
         for worker in self.actors:
