@@ -4,6 +4,8 @@
   `closed_loop.run_jobs` with two workers each, worker start-up included and Ray's instance
   started beforehand (a stage on a cluster joins a running one); goal >= 0.9x. Beside it the
   time to the first flight (workers started, worlds built) and the rate after it;
+- the study's scaling: the local pool's two workers against one (flights inline in this
+  process, as a stage with `workers=1` flies them), start-up included; goal >= 1.7x;
 - per-unit overhead in ms: a unit that does nothing, through each executor's `imap`.
 Medians over repeats.
 """
@@ -36,10 +38,10 @@ def run(plain: dict[str, Any], flights: int = 12, units: int = 400, repeats: int
     levels = [[0.0, 0.0], [1.0, 2.0]]
     jobs = closed_loop.make_jobs(["expert"], levels, flights // len(levels), 1, seed=7)
 
-    def fly(kind: str) -> tuple[float, float]:
+    def fly(kind: str, workers: int = WORKERS) -> tuple[float, float]:
         """(seconds to the first flight: workers started and worlds built, seconds in all)."""
         start, first, done = time.perf_counter(), 0.0, 0
-        for _ in closed_loop.run_jobs(settings[kind], jobs, WORKERS, None, {}, {}):
+        for _ in closed_loop.run_jobs(settings[kind], jobs, workers, None, {}, {}):
             first, done = first or time.perf_counter() - start, done + 1
         assert done == len(jobs)
         return first, time.perf_counter() - start
@@ -58,6 +60,7 @@ def run(plain: dict[str, Any], flights: int = 12, units: int = 400, repeats: int
     ray_init_s = time.perf_counter() - start
     try:
         runs = {kind: [fly(kind) for _ in range(repeats)] for kind in settings}
+        one_worker = statistics.median(fly("local", workers=1)[1] for _ in range(repeats))
         overhead = {kind: per_unit(kind) for kind in settings}
     finally:
         ray.shutdown()
@@ -70,6 +73,8 @@ def run(plain: dict[str, Any], flights: int = 12, units: int = 400, repeats: int
         "flights_per_s_local": len(jobs) / total["local"],
         "flights_per_s_ray": len(jobs) / total["ray"],
         "flights_ray_vs_local": total["local"] / total["ray"],
+        "flights_per_s_one_worker": len(jobs) / one_worker,
+        "flights_two_vs_one_workers": one_worker / total["local"],
         "flights_ray_vs_local_after_first": steady["local"] / steady["ray"],
         "first_flight_s_local": first["local"],
         "first_flight_s_ray": first["ray"],

@@ -37,6 +37,7 @@ GOALS = {  # metric: (goal, higher is better)
     "step_vy_rise63_stock_vs_tuned": (2.0, True),
     "digest_recomputed_vs_stored": (10.0, True),
     "flights_ray_vs_local": (0.9, True),
+    "flights_two_vs_one_workers": (1.7, True),
 }
 
 

@@ -43,13 +43,14 @@ class GateJudge:
 
         direction is +1 (forwards), -1 (backwards) or 0 (no crossing).
         """
-        a, b = gate.local(start), gate.local(end)
-        if a[0] < 0.0 <= b[0]:
+        a_along, b_along = gate.along(start), gate.along(end)  # most segments stop here
+        if a_along < 0.0 <= b_along:
             direction = 1
-        elif b[0] < 0.0 <= a[0]:
+        elif b_along < 0.0 <= a_along:
             direction = -1
         else:
             return 0, False, False
+        a, b = gate.local(start), gate.local(end)
         t = a[0] / (a[0] - b[0])
         hit = a + t * (b - a)
         half = 0.5 * self.opening

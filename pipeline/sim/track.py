@@ -4,8 +4,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
+
+
+def _frozen(array: np.ndarray) -> np.ndarray:
+    array.setflags(write=False)
+    return array
 
 
 @dataclass(frozen=True)
@@ -15,14 +21,19 @@ class Gate:
     centre: np.ndarray
     yaw: float
 
-    @property
+    # Cached (and read-only): the race rules ask every gate for its axes at every control step.
+    @cached_property
     def normal(self) -> np.ndarray:
-        return np.array([math.cos(self.yaw), math.sin(self.yaw), 0.0])
+        return _frozen(np.array([math.cos(self.yaw), math.sin(self.yaw), 0.0]))
 
-    @property
+    @cached_property
     def lateral(self) -> np.ndarray:
         """Horizontal in-plane axis, pointing left when flying through."""
-        return np.array([-math.sin(self.yaw), math.cos(self.yaw), 0.0])
+        return _frozen(np.array([-math.sin(self.yaw), math.cos(self.yaw), 0.0]))
+
+    def along(self, point: np.ndarray) -> float:
+        """Signed distance of a world point from the gate plane, along the normal."""
+        return float((np.asarray(point) - self.centre) @ self.normal)
 
     def local(self, point: np.ndarray) -> np.ndarray:
         """(along normal, lateral, vertical) coordinates of a world point relative to the centre."""
