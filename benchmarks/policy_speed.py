@@ -103,7 +103,14 @@ class PayAndFollowExpert(torch.nn.Module):
         return expert_action
 
 
-def closed_loop_speed(plain: dict, world_rate: float) -> dict[str, float]:
+def closed_loop_speed(
+    plain: dict, world_rate: float, camera_fps: float, policy_s: float
+) -> dict[str, float]:
+    """Simulated seconds per wall second of a BCE-UI5 flight, against PyFlyt alone and against
+    the bound from its parts measured in the same run: physics (`world_rate`), one render
+    (`camera_fps`) and one policy call (`policy_s`) per policy step, nothing else."""
+    hz = plain["sim"]["policy_hz"]
+    bound = 1.0 / (1.0 / world_rate + hz / camera_fps + hz * policy_s)
     torch.set_num_threads(1)
     env = DroneRacingEnv(plain, laps=1)
     norm = RangeNormaliser.from_cfg(plain["normalisation"]["commands"])
@@ -120,7 +127,12 @@ def closed_loop_speed(plain: dict, world_rate: float) -> dict[str, float]:
         rates.append(flight.sim_time_s / (time.perf_counter() - start))
     env.close()
     rate = statistics.median(rates)
-    return {"closed_loop_sim_s_per_wall_s": rate, "closed_loop_vs_pyflyt": rate / world_rate}
+    return {
+        "closed_loop_sim_s_per_wall_s": rate,
+        "closed_loop_vs_pyflyt": rate / world_rate,
+        "closed_loop_parts_bound_sim_s_per_wall_s": bound,
+        "closed_loop_vs_parts_bound": rate / bound,
+    }
 
 
 class TimedPolicy(torch.nn.Module):

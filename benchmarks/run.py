@@ -38,6 +38,7 @@ GOALS = {  # metric: (goal, higher is better)
     "digest_recomputed_vs_stored": (10.0, True),
     "flights_ray_vs_local": (0.9, True),
     "flights_two_vs_one_workers": (1.7, True),
+    "closed_loop_vs_parts_bound": (0.9, True),
 }
 
 
@@ -66,7 +67,14 @@ def main(overrides: list[str]) -> dict[str, float]:
         )
         results.update(training_speed.ensemble())
         results.update(policy_speed.latency(plain))
-        results.update(policy_speed.closed_loop_speed(plain, results["pyflyt_sim_s_per_wall_s"]))
+        results.update(
+            policy_speed.closed_loop_speed(
+                plain,
+                results["pyflyt_sim_s_per_wall_s"],
+                results["raw_camera_fps"],
+                1e-6 * results["latency_bce_ui5_us"],
+            )
+        )
         results.update(policy_speed.gates_per_policy_ms(cfg))
         results.update(executor_speed.run(plain))
         mlflow.log_metrics(results)

@@ -130,7 +130,14 @@ def load_trained(
     heads, lineage = {}, {"lineage.vae_run_id": vae_run_id}
     for index, ids in enumerate(run_ids):
         for kind, inputs in needed:
-            run_id, payload = load_policy_payload(cfg, kind, inputs, ids.get((kind, inputs)))
+            on_latent = LATENT[0] in inputs  # such a head flies this encoder's z
+            run_id, payload = load_policy_payload(
+                cfg,
+                kind,
+                inputs,
+                ids.get((kind, inputs)),
+                vae_run_id=vae_run_id if on_latent else None,
+            )
             trained_on = validate_inputs(payload["policy"].get("inputs", LATENT))
             if trained_on != inputs:
                 raise StageInputError(

@@ -11,6 +11,7 @@ the simulator (tracks, gains) or files on disk stay with the code that owns them
 from __future__ import annotations
 
 from dataclasses import dataclass
+from itertools import pairwise
 from typing import Any, Optional
 
 from hydra.core.config_store import ConfigStore
@@ -57,6 +58,15 @@ def distinct(values: list, name: str, what: str = "values") -> None:
     if len(set(values)) != len(values):
         shown = [getattr(v, "value", v) for v in values]  # enums as the strings users wrote
         raise ConfigError(f"{name} names a value twice: {shown!r}")
+
+
+def increasing(values: list[float], name: str) -> None:
+    """At least two edges, each above the last, the first non-negative."""
+    steps = all(a < b for a, b in pairwise(values))
+    if len(values) < 2 or values[0] < 0 or not steps:
+        raise ConfigError(
+            f"{name} takes two or more increasing non-negative edges, got {list(values)!r}"
+        )
 
 
 def interval(values: list[float], name: str) -> None:
@@ -261,10 +271,12 @@ class Vae:
     precision: Precision = MISSING
     channels_last: bool = MISSING
     num_workers: int = MISSING
+    distance_bands_m: list[float] = MISSING
 
     def __post_init__(self) -> None:
         at_least_one(self, "vae", "epochs", "batch_size")
         fraction(self.val_fraction, "vae.val_fraction")
+        increasing(self.distance_bands_m, "vae.distance_bands_m")
         # latent_dim against gate_head: the CM-VAE's constructor (train-vae calls it first).
 
 

@@ -47,6 +47,7 @@ def test_scales_compose():
         ("policy.inputs=[latent,pose]", "policy.inputs takes a list of latent, gate_pose"),
         ("uncertainty.propagations=[mc,foo]", "uncertainty.propagations takes a list of mc"),
         ("collect.perception.distance=[8,0.5]", r"distance is an interval \[low, high\]"),
+        ("vae.distance_bands_m=[2,1]", "vae.distance_bands_m takes two or more increasing"),
         ("+collect.foo=2", "unknown config key collect.foo"),
         ("sim.command.low=[1,2,x,4]", r"sim.command.low takes a list of float, got 'x' at \[2\]"),
         ("vae.precision=64", "vae.precision takes one of auto, 32-true, bf16-mixed, 16-mixed"),

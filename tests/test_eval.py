@@ -7,8 +7,10 @@ import numpy as np
 import pytest
 
 from pipeline import closed_loop
-from pipeline.config import ConfigError
-from pipeline.models.predictive import STD_KEYS
+from pipeline.config import ConfigError, load_config
+from pipeline.errors import StageInputError
+from pipeline.models import store
+from pipeline.models.predictive import LATENT, STD_KEYS
 from pipeline.stages import eval as evaluate
 from tests.conftest import tracking_uri
 
@@ -132,3 +134,18 @@ def test_bad_input_before_any_flight(override, match, mlflow_store):
     with pytest.raises(ConfigError, match=match):
         evaluate.main(["scale=smoke", override])
     assert mlflow.search_runs(search_all_experiments=True, output_format="list") == []
+
+
+def test_policies_fly_only_with_the_cm_vae_whose_latent_they_were_trained_on(smoke_models):
+    """A head trained on one CM-VAE's z flown with another encoder would act on numbers it
+    never saw: the lookup takes the encoder's own heads, an explicit mismatch is refused."""
+    cfg = load_config(smoke_models["overrides"])
+    trained_on, bc_run = smoke_models["vae_run"], smoke_models["policy_runs"]["bc"]
+    other = "0" * 32
+    with tracking_uri(smoke_models["uri"]):
+        found, _ = store.load_policy_payload(cfg, "bc", LATENT, vae_run_id=trained_on)
+        assert found == bc_run
+        with pytest.raises(StageInputError, match=f"the latent of train-vae run {trained_on},"):
+            store.load_policy_payload(cfg, "bc", LATENT, bc_run, vae_run_id=other)
+        with pytest.raises(StageInputError, match="no finished train-ensemble run"):
+            store.load_policy_payload(cfg, "bc", LATENT, vae_run_id=other)

@@ -63,6 +63,11 @@ def test_training_run(smoke_models):
     # vae.flight_frames: the perception set and the expert flights both feed the CM-VAE
     assert run.data.params["lineage.policy_hash"] == content_hash(smoke_models["paths"]["policy"])
     assert 0.0 < run.data.metrics["heldout-1-2_in_view_fraction"] <= 1.0
+    # r per band of true distance (vae.distance_bands_m): the bands hold every frame
+    bands = ["0-1m", "1-2m", "2-4m", "4-6m", "6-20m"]
+    fractions = [run.data.metrics[f"heldout-1-2_fraction_{band}"] for band in bands]
+    assert sum(fractions) == pytest.approx(1.0, abs=1e-6)
+    assert any(f"heldout-1-2_gate_mae_r_{band}" in run.data.metrics for band in bands)
     client = mlflow.MlflowClient()
     assert [a.path for a in client.list_artifacts(run.info.run_id, "model")] == ["model/cmvae.pt"]
     figures = {a.path for a in client.list_artifacts(run.info.run_id, "figures")}

@@ -14,3 +14,6 @@ seed: ${seed}
 precision: auto          # auto: bf16-mixed on CPUs with AVX512-BF16 and on GPUs with bf16, else 32
 channels_last: true
 num_workers: 0           # the perception set is held in memory; batches are sliced, not loaded
+distance_bands_m: [0.0, 1.0, 2.0, 4.0, 6.0, 20.0]  # r error on the held-out flight frames per band of
+                         # true distance to the next gate (m): the last metre before a gate,
+                         # where it fills or leaves the view, is where r goes wrong (README)

@@ -120,18 +120,36 @@ def build_head(payload: dict) -> torch.nn.Module:
 
 
 def load_policy_payload(
-    cfg: DictConfig, kind: str, inputs: tuple[str, ...], run_id: str | None = None, seed=None
+    cfg: DictConfig,
+    kind: str,
+    inputs: tuple[str, ...],
+    run_id: str | None = None,
+    seed=None,
+    vae_run_id: str | None = None,
 ) -> tuple[str, dict]:
     """(run id, weights payload) of an explicit run, or of the latest finished train-ensemble
-    run of this kind and inputs (and policy seed, when given)."""
+    run of this kind and inputs (and policy seed, when given).
+
+    With `vae_run_id` (the encoder it will fly with), the run must have been trained on that
+    CM-VAE's latent: a head on another encoder's latent would fly on numbers it never saw, so
+    the latest run is looked up among those, and an explicit one is checked."""
     tag = inputs_tag(inputs)
     query = f"tags.policy = '{kind}' and tags.inputs = '{tag}'"
     if seed is not None:
         query += f" and params.`policy.seed` = '{seed}'"
+    if vae_run_id is not None:
+        query += f" and params.`lineage.vae_run_id` = '{vae_run_id}'"
     target = "make train-ensemble" + (
         "" if tag == "latent" else f" ARGS='policy.inputs=[{tag.replace('+', ',')}]'"
     )
     run = find_run(cfg, "train-ensemble", run_id, target, extra_filter=query)
+    trained_on = run.data.params.get("lineage.vae_run_id")
+    if vae_run_id is not None and trained_on != vae_run_id:
+        raise StageInputError(
+            f"train-ensemble run {run.info.run_id} was trained on the latent of train-vae run "
+            f"{trained_on}, not on {vae_run_id}'s: pass vae_run_id={trained_on}, or train "
+            "policies on this CM-VAE (make train-ensemble)"
+        )
     return run.info.run_id, load_weights(run.info.run_id, POLICY_WEIGHTS[kind])
 
 

@@ -28,18 +28,14 @@ def gate_pose_mae(
 
 
 @torch.no_grad()
-def flight_frame_errors(
-    model: CMVAE, images: torch.Tensor, gate_pose: torch.Tensor, gate_norm, batch: int = 512
-) -> dict[str, float]:
-    """Gate-pose MAE of the mean of q(z|x) through the gate head on labelled frames (uint8)."""
+def predict_gate_pose(model: CMVAE, images: torch.Tensor, batch: int = 512) -> torch.Tensor:
+    """The mean of q(z|x) through the gate head (normalised) for uint8 frames."""
     model.eval()
     predicted = []
     for start in range(0, len(images), batch):
         mu, _ = model.encode(images_to_tensor(images[start : start + batch]))
         predicted.append(model.gate(mu))
-    return {
-        k: float(v) for k, v in gate_pose_mae(torch.cat(predicted), gate_pose, gate_norm).items()
-    }
+    return torch.cat(predicted)
 
 
 class CMVAEModule(L.LightningModule):

@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import math
 import tempfile
+from itertools import pairwise
 from pathlib import Path
 
 import lightning as L
@@ -34,7 +35,7 @@ from pipeline.data.schema import (
 from pipeline.models import plots, registry, training
 from pipeline.models.cmvae import CMVAE
 from pipeline.models.store import CMVAE_WEIGHTS, save_weights
-from pipeline.models.vae_module import CMVAEModule, flight_frame_errors
+from pipeline.models.vae_module import CMVAEModule, gate_pose_mae, predict_gate_pose
 from pipeline.sim.geometry import GATE_POSE_FIELDS, gate_in_view
 
 
@@ -184,11 +185,13 @@ def log_figures(model: CMVAE, data: InMemoryDataModule, gate_norm) -> None:
 def log_flight_frame_errors(cfg: DictConfig, model: CMVAE, gate_norm) -> None:
     """Gate-pose error on the frames met in flight, per labelled held-out level (never trained
     on): metrics `<set>_gate_mae_<field>` (m, deg), the same on the frames whose next gate is
-    inside `collect.perception.in_view` of the field of view (`..._in_view`), and the
-    fraction of such frames (`<set>_in_view_fraction`)."""
+    inside `collect.perception.in_view` of the field of view (`..._in_view`) and the fraction
+    of such frames (`<set>_in_view_fraction`), and the r error per band of true distance
+    (`vae.distance_bands_m`: `<set>_gate_mae_r_<low>-<high>m`, `<set>_fraction_<low>-<high>m`)."""
     directory = project_path(cfg.paths.datasets)
     size = (cfg.sim.camera.height, cfg.sim.camera.width)
     fov = math.radians(cfg.sim.camera.fov_deg)
+    edges = list(cfg.vae.distance_bands_m)
     for rn, hn in to_python(cfg.collect.heldout.levels):
         name = heldout_name(rn, hn)
         path = require_dataset(directory, "policy", size, cfg.scale.name, name)
@@ -196,15 +199,26 @@ def log_flight_frame_errors(cfg: DictConfig, model: CMVAE, gate_norm) -> None:
             images = torch.from_numpy(file["images"][:])
             gate_pose = torch.from_numpy(file["gate_pose"][:])
         tracking.log_dataset(path, content_hash(path), "validation")
+        predicted = predict_gate_pose(model, images)
         in_view = torch.tensor(
             [gate_in_view(g, fov, cfg.collect.perception.in_view) for g in gate_pose.numpy()]
         )
-        errors = flight_frame_errors(model, images, gate_pose, gate_norm)
-        metrics = {f"{name}_gate_mae_{k}": v for k, v in errors.items()}
-        if in_view.any():
-            seen = flight_frame_errors(model, images[in_view], gate_pose[in_view], gate_norm)
-            metrics.update({f"{name}_gate_mae_{k}_in_view": v for k, v in seen.items()})
+        subsets = {"": torch.ones(len(images), dtype=torch.bool), "_in_view": in_view}
+        metrics = {
+            f"{name}_gate_mae_{field}{suffix}": float(error)
+            for suffix, rows in subsets.items()
+            if rows.any()
+            for field, error in gate_pose_mae(predicted[rows], gate_pose[rows], gate_norm).items()
+        }
         metrics[f"{name}_in_view_fraction"] = float(in_view.float().mean())
+        distance = gate_pose[:, 0]
+        for low, high in pairwise(edges):
+            rows = (distance >= low) & (distance < high)
+            band = f"{low:g}-{high:g}m"
+            metrics[f"{name}_fraction_{band}"] = float(rows.float().mean())
+            if rows.any():
+                errors = gate_pose_mae(predicted[rows], gate_pose[rows], gate_norm)
+                metrics[f"{name}_gate_mae_r_{band}"] = float(errors["r"])
         mlflow.log_metrics(metrics)
         print(
             f"train-vae: gate-pose MAE on {name} flight frames:",
