@@ -5,7 +5,9 @@
   started beforehand (a stage on a cluster joins a running one); goal >= 0.9x. Beside it the
   time to the first flight (workers started, worlds built) and the rate after it;
 - the study's scaling: the local pool's two workers against one (flights inline in this
-  process, as a stage with `workers=1` flies them), start-up included; goal >= 1.7x;
+  process, as a stage with `workers=1` flies them) after the first flight, goal >= 1.7x (a
+  study flies for an hour; spawning and building the workers' worlds, about 10 s, is reported
+  apart, and with it included for these 12 flights);
 - per-unit overhead in ms: a unit that does nothing, through each executor's `imap`.
 Medians over repeats.
 """
@@ -60,7 +62,7 @@ def run(plain: dict[str, Any], flights: int = 12, units: int = 400, repeats: int
     ray_init_s = time.perf_counter() - start
     try:
         runs = {kind: [fly(kind) for _ in range(repeats)] for kind in settings}
-        one_worker = statistics.median(fly("local", workers=1)[1] for _ in range(repeats))
+        runs["one_worker"] = [fly("local", workers=1) for _ in range(repeats)]
         overhead = {kind: per_unit(kind) for kind in settings}
     finally:
         ray.shutdown()
@@ -73,8 +75,10 @@ def run(plain: dict[str, Any], flights: int = 12, units: int = 400, repeats: int
         "flights_per_s_local": len(jobs) / total["local"],
         "flights_per_s_ray": len(jobs) / total["ray"],
         "flights_ray_vs_local": total["local"] / total["ray"],
-        "flights_per_s_one_worker": len(jobs) / one_worker,
-        "flights_two_vs_one_workers": one_worker / total["local"],
+        "flights_per_s_one_worker": len(jobs) / total["one_worker"],
+        "flights_two_vs_one_workers_with_start": total["one_worker"] / total["local"],
+        "flights_two_vs_one_workers": steady["one_worker"] / steady["local"],
+        "first_flight_s_one_worker": first["one_worker"],
         "flights_ray_vs_local_after_first": steady["local"] / steady["ray"],
         "first_flight_s_local": first["local"],
         "first_flight_s_ray": first["ray"],

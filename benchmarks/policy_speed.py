@@ -120,8 +120,9 @@ def closed_loop_speed(
     module = TensorDictModule(
         PayAndFollowExpert(policy), in_keys=["pixels", "expert_action"], out_keys=["action"]
     )
+    fly(env, module, 0, 0)  # first calls (numba, torch) outside the timing
     rates = []
-    for seed in range(3):
+    for seed in range(1, 4):
         start = time.perf_counter()
         flight = fly(env, module, seed, seed)
         rates.append(flight.sim_time_s / (time.perf_counter() - start))
