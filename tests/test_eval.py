@@ -144,7 +144,8 @@ def test_policies_fly_only_with_the_cm_vae_whose_latent_they_were_trained_on(smo
     other = "0" * 32
     with tracking_uri(smoke_models["uri"]):
         found, _ = store.load_policy_payload(cfg, "bc", LATENT, vae_run_id=trained_on)
-        assert found == bc_run
+        # the latest BC on this encoder (other tests of the suite train more of them)
+        assert mlflow.get_run(found).data.params["lineage.vae_run_id"] == trained_on
         with pytest.raises(StageInputError, match=f"the latent of train-vae run {trained_on},"):
             store.load_policy_payload(cfg, "bc", LATENT, bc_run, vae_run_id=other)
         with pytest.raises(StageInputError, match="no finished train-ensemble run"):
