@@ -34,7 +34,9 @@ def test_flying_policy_by_alias_flies_like_its_run(smoke_models, frames, kind):
         assert run.data.tags["stage"] == "train-ensemble" and run.data.tags["policy"] == kind
         out = mlflow.pyfunc.load_model(uri).predict(frames)
         _, payload = store.load_policy_payload(cfg, kind, LATENT, run_id)
-        encoder, _ = store.load_cmvae(cfg, run.data.params["lineage.vae_run_id"])
+        encoder = store.cmvae_from_payload(
+            store.load_cmvae_payload(cfg, run.data.params["lineage.vae_run_id"])[0]
+        )
     ensemble = kind == "ensemble"
     spec = ModelSpec(
         "BCE" if ensemble else "BC",
@@ -59,7 +61,7 @@ def test_cmvae_by_alias_encodes_like_its_run(smoke_models, frames):
         mlflow.set_tracking_uri(smoke_models["uri"])
         out = mlflow.pyfunc.load_model("models:/drone-racing-cmvae@smoke-latest").predict(frames)
         run_id = store.registered_run("models:/drone-racing-cmvae@smoke-latest")
-        encoder, _ = store.load_cmvae(cfg, run_id)
+        encoder = store.cmvae_from_payload(store.load_cmvae_payload(cfg, run_id)[0])
     mu, _ = encoder.encode(images_to_tensor(frames))
     np.testing.assert_allclose(out["mu"], mu.detach().numpy(), rtol=1e-5, atol=1e-6)
     assert out["gate_pose"].shape == (len(frames), 4)

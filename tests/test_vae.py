@@ -81,8 +81,9 @@ def test_training_run(smoke_models):
 def test_checkpoint_round_trip_weights_only(smoke_models):
     with tracking_uri(smoke_models["uri"]):
         cfg = load_config(smoke_models["overrides"])
-        model, run_id = store.load_cmvae(cfg)
-        again, _ = store.load_cmvae(cfg, run_id)
+        payload, run_id = store.load_cmvae_payload(cfg)
+        model = store.cmvae_from_payload(payload)
+        again = store.cmvae_from_payload(store.load_cmvae_payload(cfg, run_id)[0])
     assert run_id == smoke_models["vae_run"]
     x = torch.rand(2, 3, 64, 64) * 2 - 1
     torch.testing.assert_close(model.encode(x), again.encode(x))

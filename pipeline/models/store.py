@@ -91,12 +91,6 @@ def load_cmvae_payload(cfg: DictConfig, vae_run_id: str | None = None) -> tuple[
     return load_weights(run_id, CMVAE_WEIGHTS), run_id
 
 
-def load_cmvae(cfg: DictConfig, vae_run_id: str | None = None) -> tuple[CMVAE, str]:
-    """The trained CM-VAE of the latest finished train-vae run (or `vae_run_id`), in eval mode."""
-    payload, run_id = load_cmvae_payload(cfg, vae_run_id)
-    return cmvae_from_payload(payload), run_id
-
-
 def cmvae_from_payload(payload: dict) -> CMVAE:
     """The CM-VAE of a saved weights payload, in eval mode."""
     vae = payload["vae"]
