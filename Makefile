@@ -8,7 +8,7 @@ STAMP := $(VENV)/.installed-stamp
 
 .DEFAULT_GOAL := help
 UI_PORT ?= 5000
-.PHONY: help setup all collect train-vae train-ensemble eval study dagger compare report figures sweep fly ui test test-fast bench lint clean-data
+.PHONY: help setup all collect train-vae train-ensemble eval study ladder dagger compare report figures sweep fly ui test test-fast bench lint clean-data
 
 help: ## list the targets
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  make %-16s %s\n", $$1, $$2}'
@@ -43,6 +43,9 @@ dagger: setup ## on-policy rounds: fly the policies, expert labels, retrain on p
 
 study: setup ## powered Table 1: study.seeds trainings x study.tracks tracks, paired intervals (not in make all)
 	$(PY) -m pipeline.stages.study scale=$(SCALE) $(ARGS)
+
+ladder: setup ## the oracle ladder as a study: BC on z, true gate pose, odometry (not in make all)
+	$(PY) -m pipeline.stages.study scale=$(SCALE) study=ladder $(ARGS)
 
 compare: setup ## closed-loop sweeps of policy.propagation and policy.action (BCE-UI5)
 	$(PY) -m pipeline.sweep --param policy.propagation=mc,unscented,mean \

@@ -99,6 +99,20 @@ def test_the_schema_covers_every_key_of_conf():
     walk(plain, schema.Config)
 
 
+def test_the_ladder_study_is_make_study_with_the_ladder_models():
+    """`make ladder` (study=ladder) keeps every study setting and flies only ladder models."""
+    from pipeline.models.predictive import ladder_models
+
+    plain, ladder = to_python(load_config()), to_python(load_config(["study=ladder"]))
+    assert ladder["study"] == plain["study"]
+    assert ladder["eval"]["models"][0] == "BC"
+    assert set(ladder["eval"]["models"][1:]) <= set(ladder_models(1))
+    assert all(set(pair) <= set(ladder["eval"]["models"]) for pair in ladder["eval"]["comparisons"])
+    assert {k: v for k, v in ladder["eval"].items() if k not in ("models", "comparisons")} == {
+        k: v for k, v in plain["eval"].items() if k not in ("models", "comparisons")
+    }
+
+
 def test_int_may_stand_for_float():
     assert load_config(["track.radius_noise=1"]).track.radius_noise == 1
 

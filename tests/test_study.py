@@ -91,16 +91,41 @@ def test_bad_study_input_before_any_work(override, match, mlflow_store):
         study.main(["scale=smoke", override])
 
 
-def test_report_shows_the_latest_study(smoke_study, tmp_path):
+def test_report_shows_the_latest_ranking_and_ladder_studies(smoke_study, tmp_path):
+    """`make ladder` after `make study`: the report keeps the ranking study's Table 1 and adds
+    the ladder study's; the smoke study flew both kinds, so alone it fills both sections."""
     from pipeline.stages import eval as evaluate
     from pipeline.stages import report
 
+    def sections(page: str) -> tuple[str, str]:
+        start = page.index("Study: Table 1")
+        ladder = page.index("Study: the oracle ladder")
+        return page[start:ladder], page[ladder : page.index("<h2", ladder + 1)]
+
     out = tmp_path / "report.html"
+    overrides = [*smoke_study["overrides"], f"report.path={out}"]
     with tracking_uri(smoke_study["uri"]):  # the report needs an eval run: the cheapest one
         evaluate.main([*smoke_study["overrides"], "eval.models=[expert]", "eval.levels=[[0,0]]"])
-        report.main([*smoke_study["overrides"], f"report.path={out}"])
-    page = out.read_text()
-    start = page.index("Study: Table 1")
-    section = page[start : page.index("<h2", start + 1)]
-    assert smoke_study["result"].run_id in section
-    assert "<td>BC-pose-vel</td>" in section and "<td>BCE-UI1 - BC</td>" in section
+        report.main(overrides)
+        ranking, ladder = sections(out.read_text())
+        assert smoke_study["result"].run_id in ranking
+        assert "<td>BC-pose-vel</td>" in ranking and "<td>BCE-UI1 - BC</td>" in ranking
+        assert "rows are there" in ladder
+
+        later = study.main(
+            [
+                *smoke_study["overrides"],
+                "study=ladder",
+                LEVELS,
+                "study.seeds=[0,1]",
+                "study.tracks=2",
+                "study.datasets=[policy]",
+            ]
+        )
+        report.main(overrides)
+    ranking, ladder = sections(out.read_text())
+    assert smoke_study["result"].run_id in ranking and later.run_id not in ranking
+    assert later.run_id in ladder
+    for model in ("BC-pose", "BC-pose-vel", "BC-vel"):
+        assert f"<td>{model}</td>" in ladder
+    assert "<td>BC-pose - BC</td>" in ladder

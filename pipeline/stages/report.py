@@ -1,7 +1,8 @@
 """`make report`: one self-contained HTML page of a scale's latest results, from MLflow.
 
 Everything comes from the store (no recomputation): the latest top-level eval run (Table 1
-beside the paper's, trajectories, uncertainty along the flights), the latest sweep per swept
+beside the paper's, trajectories, uncertainty along the flights), the latest study of the
+paper's models and the latest of the oracle ladder, the latest sweep per swept
 key (samples, members, propagation, action rule, ...), the latest uncertainty run
 (calibration and OoD figures), the training runs' final metrics and the latest benchmark
 table. Figures are embedded as base64 PNG, so the file can be mailed or archived alone.
@@ -12,6 +13,7 @@ Usage: python -m pipeline.stages.report [scale=smoke]
 
 from __future__ import annotations
 
+import ast
 import base64
 import datetime
 import html
@@ -26,6 +28,7 @@ from omegaconf import DictConfig
 from pipeline import cli, tables, tracking
 from pipeline.config import ensure_writable_dir, load_config, project_path
 from pipeline.errors import StageInputError
+from pipeline.models.predictive import ladder_models, paper_models
 
 STYLE = """
 body { font-family: system-ui, sans-serif; max-width: 1100px; margin: 2em auto; color: #222; }
@@ -191,15 +194,31 @@ def section_table1(page: Page, run: Run) -> None:
     )
 
 
-def section_study(page: Page, cfg: DictConfig) -> None:
-    """The latest `make study`: Table 1 over seeds and tracks, and the paired differences."""
-    page.heading("Study: Table 1 with several trainings and many tracks")
-    run = latest_or_note(page, cfg, "study", "No study at this scale yet: make study.")
-    if run is None:
-        return
+def flown_models(run: Run) -> set[str]:
+    """The eval.models a study or eval run flew (its logged config)."""
+    return set(ast.literal_eval(run.data.params.get("eval.models", "[]")))
+
+
+def latest_studies(cfg: DictConfig) -> tuple[Run | None, Run | None]:
+    """The latest study that flew one of the paper's ensemble models (Table 1) and the latest
+    that flew a ladder model; one run can be both. A later ladder-only study therefore does not
+    hide the ranking, nor a later ranking study the ladder."""
+    paper = set(paper_models(1)) - {"BC"}
+    ladder = set(ladder_models(1))
+    ranking = oracle = None
+    for run in tracking.top_level_runs(cfg, "study", limit=1000):
+        models = flown_models(run)
+        if ranking is None and models & paper:
+            ranking = run
+        if oracle is None and models & ladder:
+            oracle = run
+    return ranking, oracle
+
+
+def study_tables(page: Page, run: Run, what: str) -> None:
     params = run.data.params
     page.note(
-        f"From study {run_label(run)}: {params.get('policy_seeds', '?')} training seeds "
+        f"{what} from study {run_label(run)}: {params.get('policy_seeds', '?')} training seeds "
         f"(study.seeds={params.get('study.seeds', '?')}), {params.get('study.tracks', '?')} "
         f"tracks x {params.get('study.trials', '?')} trials per level, "
         f"policy.datasets={params.get('policy.datasets', '?')}; mean [95% two-way bootstrap "
@@ -209,6 +228,27 @@ def section_study(page: Page, cfg: DictConfig) -> None:
     page.heading("Paired differences (same tracks and seeds; sign-flip permutation p)", 3)
     page.csv_table(run, "comparisons.csv")
     page.figure(run, "gates_by_level.png", "Gates by noise level, mean and 95% bootstrap CI")
+
+
+def section_study(page: Page, cfg: DictConfig) -> None:
+    """The latest `make study` of the paper's models (Table 1 over seeds and tracks, paired
+    differences) and the latest study of the oracle ladder (where gates are lost)."""
+    ranking, oracle = latest_studies(cfg)
+    page.heading("Study: Table 1 with several trainings and many tracks")
+    if ranking is None:
+        page.note("No study of the paper's models at this scale yet: make study.")
+    else:
+        study_tables(page, ranking, "Table 1")
+    page.heading("Study: the oracle ladder (where gates are lost)")
+    if oracle is None:
+        page.note(
+            "No study of the ladder at this scale yet: make study "
+            "ARGS='eval.models=[BC,BC-pose,BC-pose-vel,BC-vel]'."
+        )
+    elif ranking is not None and oracle.info.run_id == ranking.info.run_id:
+        page.note("The ladder models flew in the Table 1 study above: their rows are there.")
+    else:
+        study_tables(page, oracle, "The ladder")
 
 
 def section_sweeps(page: Page, cfg: DictConfig) -> None:
