@@ -23,7 +23,7 @@ $(STAMP): pyproject.toml
 
 setup: $(STAMP) ## create .venv and install the package with its test extras
 
-all: collect train-vae train-ensemble dagger eval compare report ## run every stage in order at SCALE
+all: collect train-vae train-ensemble dagger eval report ## the main job: every stage of the paper's pipeline in order at SCALE
 
 collect: setup ## perception, policy and held-out datasets -> datasets/$(SCALE)/
 	$(PY) -m pipeline.stages.collect scale=$(SCALE) $(ARGS)
@@ -47,7 +47,7 @@ study: setup ## powered Table 1: study.seeds trainings x study.tracks tracks, pa
 ladder: setup ## the oracle ladder as a study: BC on z, true gate pose, odometry (not in make all)
 	$(PY) -m pipeline.stages.study scale=$(SCALE) study=ladder $(ARGS)
 
-compare: setup ## closed-loop sweeps of policy.propagation and policy.action (BCE-UI5)
+compare: setup ## closed-loop sweeps of policy.propagation and policy.action (BCE-UI5; not in make all)
 	$(PY) -m pipeline.sweep --param policy.propagation=mc,unscented,mean \
 		scale=$(SCALE) "eval.models=[BCE-UI5]" $(ARGS)
 	$(PY) -m pipeline.sweep --param policy.action=mean,mode \
