@@ -3,11 +3,13 @@
 - perception: images/s of one worker against bare getCameraImage calls at 64x64 (goal >= 0.7);
 - policy: simulated s per wall s of expert flights (camera, expert, rules) against PyFlyt
   stepping without a camera (reported, no goal);
-- both with two worker processes against one (goal >= 1.6x).
+- both with two worker processes against one (goal >= 1.6x);
+- PyFlyt stepping with pybullet calls bound once against pybullet_utils' per-call lookup.
 """
 
 from __future__ import annotations
 
+import functools
 import math
 import multiprocessing
 import statistics
@@ -15,9 +17,11 @@ import time
 from typing import Any
 
 import numpy as np
+import pybullet
 
 from pipeline.data import units
 from pipeline.sim.factory import build_track
+from pipeline.sim.world import bind_pybullet_calls
 
 
 def _median_rate(fn, repeats: int) -> float:
@@ -44,7 +48,6 @@ def raw_camera_rate(plain: dict, frames: int) -> float:
         for _ in range(frames)
     ]
     cam, client = world.camera, world.aviary
-    import pybullet as p
 
     def run() -> int:
         for view in views:
@@ -53,8 +56,8 @@ def raw_camera_rate(plain: dict, frames: int) -> float:
                 cam.cfg.height,
                 view,
                 cam.projection,
-                renderer=p.ER_TINY_RENDERER,
-                flags=p.ER_NO_SEGMENTATION_MASK,
+                renderer=pybullet.ER_TINY_RENDERER,
+                flags=pybullet.ER_NO_SEGMENTATION_MASK,
             )
         return frames
 
@@ -75,6 +78,19 @@ def raw_physics_rate(steps: int) -> float:
         return steps / hz
 
     return _median_rate(run, 3)
+
+
+def unbound_physics_rate(steps: int) -> float:
+    """raw_physics_rate with pybullet_utils' per-call lookup, the variant that
+    pipeline.sim.world.bind_pybullet_calls removes (rebound afterwards)."""
+    av = units._WORKER["world"].aviary
+    for name, value in list(vars(av).items()):
+        if isinstance(value, functools.partial) and value.func is getattr(pybullet, name, None):
+            delattr(av, name)
+    try:
+        return raw_physics_rate(steps)
+    finally:
+        bind_pybullet_calls(av)
 
 
 def pool_rate(plain: dict, fn, indices: list[int], workers: int, weight) -> float:
@@ -107,6 +123,7 @@ def run(plain: dict, repeats: int = 3) -> dict[str, Any]:
         lambda: len(units.policy_episode((flights, 0))["arrays"]["images"]) / hz, repeats
     )
     physics_sim = raw_physics_rate(1200)
+    physics_unbound = unbound_physics_rate(1200)
     shards = list(range(8))
     episodes = [(flights, i) for i in range(6)]
     per_one = pool_rate(plain, units.perception_shard, shards, 1, lambda r: len(r["images"]))
@@ -124,6 +141,7 @@ def run(plain: dict, repeats: int = 3) -> dict[str, Any]:
         "policy_sim_s_per_wall_s": policy_sim,
         "pyflyt_sim_s_per_wall_s": physics_sim,
         "policy_vs_pyflyt": policy_sim / physics_sim,
+        "pyflyt_bound_vs_unbound_calls": physics_sim / physics_unbound,
         "perception_two_vs_one_workers": per_two / per_one,
         "policy_two_vs_one_workers": pol_two / pol_one,
     }

@@ -106,3 +106,25 @@ def test_unknown_controller_loop_is_an_error():
     sim["controller"] = {"lin_pos": {"kp": [1.0, 1.0]}}
     with pytest.raises(ValueError, match="unknown sim.controller loop"):
         SimConfig.from_cfg(sim)
+
+
+def test_pybullet_calls_are_bound_to_each_worlds_own_client(world):
+    """bind_pybullet_calls: the same pybullet functions, each world's client id, found in the
+    instance (no per-call lookup); two worlds in one process keep their own scenes."""
+    import pybullet
+
+    world, cfg = world
+    other = build_world(cfg)  # a second client, no track yet
+    try:
+        for w in (world, other):
+            bound = vars(w.aviary)["getNumBodies"]
+            assert bound.func is pybullet.getNumBodies
+            assert bound.keywords == {"physicsClientId": w.aviary._client}
+        assert "disconnect" not in vars(world.aviary)  # BulletClient marks itself closed there
+        world.reset(build_track(cfg, 0.0, 0.0, seed=0), laps=1, seed=0)
+        counts = [w.aviary.getNumBodies() for w in (world, other)]
+        assert counts[0] > counts[1]  # the gates are in the first world only
+        clients = [w.aviary._client for w in (world, other)]
+        assert counts == [pybullet.getNumBodies(physicsClientId=c) for c in clients]
+    finally:
+        other.close()

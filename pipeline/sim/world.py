@@ -3,12 +3,16 @@
 from __future__ import annotations
 
 import enum
+import functools
+import inspect
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+import pybullet
+from pybullet_utils.bullet_client import BulletClient
 from PyFlyt.core import Aviary
 
 from pipeline.sim.camera import Camera, CameraConfig
@@ -39,6 +43,26 @@ def controller_attributes(gains: Mapping[str, Mapping[str, Any]]) -> dict[str, n
             name = f"lim_{loop}" if term == "lim" else f"K{term[1]}_{loop}"
             out[name] = np.asarray(values, dtype=np.float64)
     return out
+
+
+def bind_pybullet_calls(client: BulletClient) -> list[str]:
+    """Bind every pybullet function to `client` once; returns the names bound.
+
+    pybullet_utils' BulletClient (PyFlyt's Aviary is one) resolves each call through
+    `__getattr__`: a module lookup, `inspect.isbuiltin` and a new `functools.partial`, for the
+    ~225 pybullet calls PyFlyt and the camera make per policy step. An attribute in the
+    instance is found before `__getattr__` is tried, so binding the same partials once leaves
+    every call the same and skips that work (`make bench`: `world_step_bound_vs_unbound`).
+    `disconnect` stays unbound: BulletClient marks the client closed when it is looked up.
+    """
+    bound = []
+    for name in dir(pybullet):
+        attribute = getattr(pybullet, name)
+        if name == "disconnect" or hasattr(type(client), name) or not inspect.isbuiltin(attribute):
+            continue
+        setattr(client, name, functools.partial(attribute, physicsClientId=client._client))
+        bound.append(name)
+    return bound
 
 
 @dataclass(frozen=True)
@@ -148,6 +172,7 @@ class RacingWorld:
                 physics_hz=sim.physics_hz,
                 np_random=np.random.default_rng(seed),
             )
+        bind_pybullet_calls(self.aviary)
         self.track: Track | None = None
         self.gate_ids: list[int] = []
         self.total_gates = 0
