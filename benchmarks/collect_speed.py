@@ -4,7 +4,8 @@
 - policy: simulated s per wall s of expert flights (camera, expert, rules) against PyFlyt
   stepping without a camera (reported, no goal);
 - both with two worker processes against one (goal >= 1.6x);
-- PyFlyt stepping with pybullet calls bound once against pybullet_utils' per-call lookup.
+- PyFlyt stepping with pybullet calls bound once against pybullet_utils' per-call lookup;
+- a frame without the drone's own (never visible) mesh against one with it.
 """
 
 from __future__ import annotations
@@ -33,12 +34,17 @@ def _median_rate(fn, repeats: int) -> float:
     return statistics.median(rates)
 
 
-def raw_camera_rate(plain: dict, frames: int) -> float:
-    """Bare getCameraImage on the same scene and random poses (view matrices precomputed)."""
+def raw_camera_rate(plain: dict, frames: int, vehicle_drawn: bool = False) -> float:
+    """Bare getCameraImage on the same scene and random poses (view matrices precomputed);
+    `vehicle_drawn` puts back the drone's mesh that RacingWorld.hide_vehicle leaves out."""
     world = units._WORKER["world"]
     track = build_track(plain, 0.0, 0.0, seed=0)
     world.reset(track, laps=1, seed=0)
     world.park_vehicle()
+    if vehicle_drawn:
+        drone_id = world.aviary.drones[0].Id
+        for shape in world.aviary.getVisualShapeData(drone_id):
+            world.aviary.changeVisualShape(drone_id, shape[1], rgbaColor=[*shape[7][:3], 1.0])
     rng = np.random.default_rng(0)
     views = [
         world.camera.view_matrix(
@@ -117,6 +123,7 @@ def run(plain: dict, repeats: int = 3) -> dict[str, Any]:
     flights = units.EpisodeSet("policy", policy["radius_noise"], policy["height_noise"])
     units.policy_episode((flights, 10**6))  # numba compilation outside the timings
     raw_fps = raw_camera_rate(plain, 400)
+    drawn_fps = raw_camera_rate(plain, 400, vehicle_drawn=True)
     perception_fps = _median_rate(lambda: len(units.perception_shard(0)["images"]), repeats)
     hz = plain["sim"]["policy_hz"]
     policy_sim = _median_rate(
@@ -136,6 +143,8 @@ def run(plain: dict, repeats: int = 3) -> dict[str, Any]:
     )
     return {
         "raw_camera_fps": raw_fps,
+        "raw_camera_fps_vehicle_drawn": drawn_fps,
+        "render_hidden_vs_drawn_vehicle": raw_fps / drawn_fps,
         "perception_fps_one_worker": perception_fps,
         "perception_vs_raw_camera": perception_fps / raw_fps,
         "policy_sim_s_per_wall_s": policy_sim,

@@ -128,3 +128,35 @@ def test_pybullet_calls_are_bound_to_each_worlds_own_client(world):
         assert counts == [pybullet.getNumBodies(physicsClientId=c) for c in clients]
     finally:
         other.close()
+
+
+def draw_vehicle(world, alpha: float) -> None:
+    av = world.aviary
+    drone_id = av.drones[0].Id
+    for shape in av.getVisualShapeData(drone_id):
+        av.changeVisualShape(drone_id, shape[1], rgbaColor=[*shape[7][:3], alpha])
+
+
+def test_the_hidden_vehicle_was_never_in_view(world):
+    """RacingWorld.hide_vehicle: after a reset the drone's mesh is transparent, and drawing it
+    changes no frame of an expert flight on the hardest level (the camera never sees it)."""
+    world, cfg = world
+    expert = build_expert(cfg)
+    track = build_track(cfg, 1.5, 2.5, seed=4)
+    state = world.reset(track, laps=1, seed=4)
+    expert.reset(track, state.position)
+    shapes = world.aviary.getVisualShapeData(world.aviary.drones[0].Id)
+    assert shapes and all(shape[7][3] == 0.0 for shape in shapes)
+    frames = 0
+    for _ in range(600):
+        hidden = world.render(state)
+        draw_vehicle(world, 1.0)
+        drawn = world.render(state)
+        draw_vehicle(world, 0.0)
+        assert np.array_equal(hidden, drawn)
+        frames += 1
+        result = world.step(expert.command(state))
+        state = world.state()
+        if result.ending is not None:
+            break
+    assert result.ending is Ending.FINISHED and frames > 300

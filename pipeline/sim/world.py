@@ -226,6 +226,7 @@ class RacingWorld:
                 )
             setattr(drone, name, value)
         av.set_mode(FLIGHT_MODE_BODY_VELOCITY)
+        self.hide_vehicle()
         self.gate_ids = [self._add_gate(g.centre, g.yaw) for g in track.gates]
         av.register_all_new_bodies()
         heading = np.array([math.cos(track.start_yaw), math.sin(track.start_yaw), 0.0])
@@ -259,6 +260,20 @@ class RacingWorld:
     def render(self, state: VehicleState | None = None) -> np.ndarray:
         state = state or self.state()
         return self.camera.capture(self.aviary, state.position, state.rpy)
+
+    def hide_vehicle(self) -> None:
+        """Leave the drone's own mesh out of camera images (done by every reset).
+
+        The camera is fixed ahead of the airframe, whose one visual mesh (no moving parts) is
+        behind it in every attitude: no frame changes (tests/test_world.py draws it along an
+        expert flight). TinyRenderer still transforms that mesh's triangles for every image,
+        about 70% of a 64x64 render; a fully transparent shape is skipped (`make bench`:
+        `render_hidden_vs_drawn_vehicle`).
+        """
+        drone_id = self.aviary.drones[0].Id
+        for shape in self.aviary.getVisualShapeData(drone_id):
+            link, colour = shape[1], shape[7]
+            self.aviary.changeVisualShape(drone_id, link, rgbaColor=[*colour[:3], 0.0])
 
     def park_vehicle(self) -> None:
         """Move the drone below the ground plane, out of every camera's view (perception data)."""
