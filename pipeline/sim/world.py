@@ -45,24 +45,21 @@ def controller_attributes(gains: Mapping[str, Mapping[str, Any]]) -> dict[str, n
     return out
 
 
-def bind_pybullet_calls(client: BulletClient) -> list[str]:
-    """Bind every pybullet function to `client` once; returns the names bound.
+def bind_pybullet_calls(client: BulletClient) -> None:
+    """Bind every pybullet function to `client` once.
 
     pybullet_utils' BulletClient (PyFlyt's Aviary is one) resolves each call through
     `__getattr__`: a module lookup, `inspect.isbuiltin` and a new `functools.partial`, for the
     ~225 pybullet calls PyFlyt and the camera make per policy step. An attribute in the
     instance is found before `__getattr__` is tried, so binding the same partials once leaves
-    every call the same and skips that work (`make bench`: `world_step_bound_vs_unbound`).
+    every call the same and skips that work (`make bench`: `pyflyt_bound_vs_unbound_calls`).
     `disconnect` stays unbound: BulletClient marks the client closed when it is looked up.
     """
-    bound = []
     for name in dir(pybullet):
         attribute = getattr(pybullet, name)
         if name == "disconnect" or hasattr(type(client), name) or not inspect.isbuiltin(attribute):
             continue
         setattr(client, name, functools.partial(attribute, physicsClientId=client._client))
-        bound.append(name)
-    return bound
 
 
 @dataclass(frozen=True)

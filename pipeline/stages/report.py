@@ -241,10 +241,7 @@ def section_study(page: Page, cfg: DictConfig) -> None:
         study_tables(page, ranking, "Table 1")
     page.heading("Study: the oracle ladder (where gates are lost)")
     if oracle is None:
-        page.note(
-            "No study of the ladder at this scale yet: make study "
-            "ARGS='eval.models=[BC,BC-pose,BC-pose-vel,BC-vel]'."
-        )
+        page.note("No study of the ladder at this scale yet: make ladder.")
     elif ranking is not None and oracle.info.run_id == ranking.info.run_id:
         page.note("The ladder models flew in the Table 1 study above: their rows are there.")
     else:
