@@ -44,6 +44,7 @@ class PolicyInput(StrEnum):
     latent = "latent"  # z ~ q(z|x): the paper
     gate_pose = "gate_pose"  # the true next-gate pose: privileged
     velocity = "velocity"  # the drone's velocity in its heading frame
+    attitude = "attitude"  # the drone's roll and pitch (its IMU)
 
 
 class Propagation(StrEnum):

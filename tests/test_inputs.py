@@ -48,3 +48,18 @@ def test_features_are_concatenated_in_canonical_order_with_exact_variance():
 def test_bad_inputs_are_refused(inputs):
     with pytest.raises(ValueError, match="policy.inputs"):
         validate_inputs(inputs)
+
+
+def test_attitude_is_roll_and_pitch_in_units_of_a_right_angle():
+    gate_norm = RangeNormaliser([0.1, -0.7, 0.9, -1.6], [20.0, 0.7, 2.2, 1.6])
+    commands = RangeNormaliser([-1.0, -3.0, -3.0, -1.0], [7.0, 3.0, 3.0, 1.0])
+    state = torch.zeros(3, 12)
+    state[:, 3:6] = torch.tensor([[0.1, -0.2, 3.0], [math.pi / 2, 0.0, -1.0], [0.0, 0.3, 0.0]])
+    mu, logvar = torch.randn(3, 10), torch.randn(3, 10)
+    means, logvars = policy_inputs(
+        ["attitude", "latent"], mu, logvar, None, state, gate_norm, commands
+    )
+    assert means.shape == (3, input_size(["latent", "attitude"], 10)) == (3, 12)
+    expected = torch.tensor([[0.1, -0.2], [math.pi / 2, 0.0], [0.0, 0.3]]) / (math.pi / 2)
+    torch.testing.assert_close(means[:, 10:], expected)  # yaw is left out
+    assert bool((logvars[:, 10:] == EXACT_LOGVAR).all())

@@ -4,7 +4,10 @@
 - `gate_pose`: the true next-gate pose (r, theta, psi, phi), normalised by
   `normalisation.gate_pose`: privileged, no camera; a rung of the oracle ladder;
 - `velocity`: the vehicle's velocity in the heading frame (odometry, which every real
-  quadrotor has), normalised by the command ranges of (vx, vy, vz).
+  quadrotor has), normalised by the command ranges of (vx, vy, vz);
+- `attitude`: the vehicle's roll and pitch (its IMU), in units of pi/2. The camera and the
+  gate pose are in the body frame, the commands in the level heading frame: without the tilt
+  the same image asks for different commands (a pitched-down camera sees a gate higher).
 
 Features are concatenated in `INPUTS` order as one Gaussian input (mean, log-variance): the
 latent carries its posterior variance, the other inputs a vanishing one, so every latent
@@ -14,6 +17,7 @@ same function builds the inputs for training (dataset columns) and flight (env o
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import torch
@@ -51,7 +55,7 @@ def heading_velocity(state: torch.Tensor) -> torch.Tensor:
 
 
 def input_size(inputs: Sequence[str], latent_dim: int) -> int:
-    sizes = {"latent": latent_dim, "gate_pose": 4, "velocity": 3}
+    sizes = {"latent": latent_dim, "gate_pose": 4, "velocity": 3, "attitude": 2}
     return sum(sizes[name] for name in validate_inputs(inputs))
 
 
@@ -76,10 +80,13 @@ def policy_inputs(
         if name == "gate_pose":
             assert gate_pose is not None, "the gate_pose input needs the gate pose"
             value = gate_norm.normalise(gate_pose.float())
-        else:
+        elif name == "velocity":
             assert state is not None, "the velocity input needs the vehicle state"
             velocity = RangeNormaliser(command_norm.low[:3], command_norm.high[:3])
             value = velocity.normalise(heading_velocity(state.float()))
+        else:
+            assert state is not None, "the attitude input needs the vehicle state"
+            value = state[..., 3:5].float() / (0.5 * math.pi)  # roll, pitch
         means.append(value)
         logvars.append(torch.full_like(value, EXACT_LOGVAR))
     return torch.cat(means, dim=-1), torch.cat(logvars, dim=-1)

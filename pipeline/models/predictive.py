@@ -41,6 +41,7 @@ ACTIONS = values(Action)
 
 
 LATENT = ("latent",)
+ATTITUDE = ("latent", "attitude")  # the camera and the IMU's tilt
 
 
 @dataclass(frozen=True)
@@ -70,6 +71,12 @@ def ladder_models(members: int) -> dict[str, ModelSpec]:
         "BC-pose-vel": ModelSpec("BC-pose-vel", "bc", 1, 1, ("gate_pose", "velocity")),
         "BC-vel": ModelSpec("BC-vel", "bc", 1, 1, ("latent", "velocity")),
         "BCE-UI5-vel": ModelSpec("BCE-UI5-vel", "ensemble", 5, members, ("latent", "velocity")),
+        "BC-pose-att": ModelSpec("BC-pose-att", "bc", 1, 1, ("gate_pose", "attitude")),
+        "BC-att": ModelSpec("BC-att", "bc", 1, 1, ATTITUDE),
+        **{
+            f"BCE-UI{n}-att": ModelSpec(f"BCE-UI{n}-att", "ensemble", n, members, ATTITUDE)
+            for n in (1, 3, 5)
+        },
     }
 
 
