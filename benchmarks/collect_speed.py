@@ -42,9 +42,7 @@ def raw_camera_rate(plain: dict, frames: int, vehicle_drawn: bool = False) -> fl
     world.reset(track, laps=1, seed=0)
     world.park_vehicle()
     if vehicle_drawn:
-        drone_id = world.aviary.drones[0].Id
-        for shape in world.aviary.getVisualShapeData(drone_id):
-            world.aviary.changeVisualShape(drone_id, shape[1], rgbaColor=[*shape[7][:3], 1.0])
+        world.set_vehicle_alpha(1.0)
     rng = np.random.default_rng(0)
     views = [
         world.camera.view_matrix(

@@ -130,29 +130,28 @@ def test_pybullet_calls_are_bound_to_each_worlds_own_client(world):
         other.close()
 
 
-def draw_vehicle(world, alpha: float) -> None:
-    av = world.aviary
-    drone_id = av.drones[0].Id
-    for shape in av.getVisualShapeData(drone_id):
-        av.changeVisualShape(drone_id, shape[1], rgbaColor=[*shape[7][:3], alpha])
-
-
 def test_the_hidden_vehicle_was_never_in_view(world):
     """RacingWorld.hide_vehicle: after a reset the drone's mesh is transparent, and drawing it
-    changes no frame of an expert flight on the hardest level (the camera never sees it)."""
+    (read back as opaque) changes no frame of an expert flight on the hardest level."""
     world, cfg = world
     expert = build_expert(cfg)
     track = build_track(cfg, 1.5, 2.5, seed=4)
     state = world.reset(track, laps=1, seed=4)
     expert.reset(track, state.position)
-    shapes = world.aviary.getVisualShapeData(world.aviary.drones[0].Id)
-    assert shapes and all(shape[7][3] == 0.0 for shape in shapes)
+
+    def alphas() -> list[float]:
+        return [shape[7][3] for shape in world.aviary.getVisualShapeData(world.aviary.drones[0].Id)]
+
+    assert alphas() and set(alphas()) == {0.0}
+    world.set_vehicle_alpha(1.0)
+    assert set(alphas()) == {1.0}
+    world.set_vehicle_alpha(0.0)
     frames = 0
     for _ in range(600):
         hidden = world.render(state)
-        draw_vehicle(world, 1.0)
+        world.set_vehicle_alpha(1.0)
         drawn = world.render(state)
-        draw_vehicle(world, 0.0)
+        world.set_vehicle_alpha(0.0)
         assert np.array_equal(hidden, drawn)
         frames += 1
         result = world.step(expert.command(state))

@@ -267,10 +267,14 @@ class RacingWorld:
         about 70% of a 64x64 render; a fully transparent shape is skipped (`make bench`:
         `render_hidden_vs_drawn_vehicle`).
         """
+        self.set_vehicle_alpha(0.0)
+
+    def set_vehicle_alpha(self, alpha: float) -> None:
+        """The opacity of the drone's mesh: 0 hides it (every reset), 1 draws it."""
         drone_id = self.aviary.drones[0].Id
         for shape in self.aviary.getVisualShapeData(drone_id):
             link, colour = shape[1], shape[7]
-            self.aviary.changeVisualShape(drone_id, link, rgbaColor=[*colour[:3], 0.0])
+            self.aviary.changeVisualShape(drone_id, link, rgbaColor=[*colour[:3], alpha])
 
     def park_vehicle(self) -> None:
         """Move the drone below the ground plane, out of every camera's view (perception data)."""
