@@ -8,7 +8,7 @@ STAMP := $(VENV)/.installed-stamp
 
 .DEFAULT_GOAL := help
 UI_PORT ?= 5000
-.PHONY: help setup all collect train-vae train-ensemble eval study ladder dagger compare report figures sweep fly ui test test-fast bench lint clean-data
+.PHONY: help setup all collect train-vae train-ensemble eval study ladder attitude dagger compare report figures sweep fly ui test test-fast bench lint clean-data
 
 help: ## list the targets
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  make %-16s %s\n", $$1, $$2}'
@@ -44,8 +44,11 @@ dagger: setup ## on-policy rounds: fly the policies, expert labels, retrain on p
 study: setup ## powered Table 1: study.seeds trainings x study.tracks tracks, paired intervals (not in make all)
 	$(PY) -m pipeline.stages.study scale=$(SCALE) $(ARGS)
 
-ladder: setup ## the oracle ladder as a study: BC on z, true gate pose, odometry (not in make all)
+ladder: setup ## the oracle ladder as a study: BC on z, true gate pose, odometry, attitude (not in make all)
 	$(PY) -m pipeline.stages.study scale=$(SCALE) study=ladder $(ARGS)
+
+attitude: setup ## the ranking on camera + IMU attitude: BC-att, BCE-UI1/3/5-att as a study (not in make all)
+	$(PY) -m pipeline.stages.study scale=$(SCALE) study=attitude $(ARGS)
 
 compare: setup ## closed-loop sweeps of policy.propagation and policy.action (BCE-UI5; not in make all)
 	$(PY) -m pipeline.sweep --param policy.propagation=mc,unscented,mean \

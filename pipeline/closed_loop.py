@@ -34,8 +34,7 @@ from pipeline.models.predictive import (
     STD_KEYS,
     ModelSpec,
     as_tensordict_policy,
-    ladder_models,
-    paper_models,
+    named_models,
     policy_for,
     uncertainty_score,
 )
@@ -549,7 +548,7 @@ def uncertainty_timelines(
 
 def model_specs(cfg: DictConfig) -> dict[str, ModelSpec]:
     """Learned models named in eval.models, with N and M resolved; checks the names."""
-    known = {**paper_models(cfg.eval.members), **ladder_models(cfg.eval.members)}
+    known = named_models(cfg.eval.members)
     known["BCE"] = ModelSpec("BCE", "ensemble", cfg.eval.samples, cfg.eval.members)
     accepted = [EXPERT, *known]
     unknown = [m for m in cfg.eval.models if m not in accepted]
@@ -560,7 +559,7 @@ def model_specs(cfg: DictConfig) -> dict[str, ModelSpec]:
 
 def validate(cfg: DictConfig) -> None:
     """Model names and worlds (ranges and choices: pipeline.schema.Eval, at config load)."""
-    names = [EXPERT, *paper_models(1), *ladder_models(1), "BCE"]
+    names = [EXPERT, *named_models(1), "BCE"]
     for pair in to_python(cfg.eval.comparisons):
         if not set(pair) <= set(names):
             raise ConfigError(f"eval.comparisons holds pairs of {names}, got {pair!r}")

@@ -100,17 +100,33 @@ def test_the_schema_covers_every_key_of_conf():
 
 
 def test_the_ladder_study_is_make_study_with_the_ladder_models():
-    """`make ladder` (study=ladder) keeps every study setting and flies only ladder models."""
+    """`make ladder` (study=ladder) keeps every study setting and flies BC, ladder models and
+    BC on attitude."""
     from pipeline.models.predictive import ladder_models
 
     plain, ladder = to_python(load_config()), to_python(load_config(["study=ladder"]))
     assert ladder["study"] == plain["study"]
     assert ladder["eval"]["models"][0] == "BC"
-    assert set(ladder["eval"]["models"][1:]) <= set(ladder_models(1))
+    assert set(ladder["eval"]["models"][1:]) <= {*ladder_models(1), "BC-att"}
     assert all(set(pair) <= set(ladder["eval"]["models"]) for pair in ladder["eval"]["comparisons"])
     assert {k: v for k, v in ladder["eval"].items() if k not in ("models", "comparisons")} == {
         k: v for k, v in plain["eval"].items() if k not in ("models", "comparisons")
     }
+
+
+def test_the_attitude_study_is_make_study_with_the_paper_models_on_attitude():
+    """`make attitude` (study=attitude): every study setting, the paper's four models with
+    roll and pitch beside z, and its three comparisons."""
+    from pipeline.models.predictive import attitude_models, paper_models
+
+    plain, attitude = to_python(load_config()), to_python(load_config(["study=attitude"]))
+    assert attitude["study"] == plain["study"]
+    assert attitude["eval"]["models"] == list(attitude_models(1))
+    assert [m.replace("-att", "") for m in attitude["eval"]["models"]] == list(paper_models(1))
+    assert all(spec.inputs == ("latent", "attitude") for spec in attitude_models(1).values())
+    assert attitude["eval"]["comparisons"] == [
+        [f"{a}-att", f"{b}-att"] for a, b in plain["eval"]["comparisons"]
+    ]
 
 
 def test_int_may_stand_for_float():

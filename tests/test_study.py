@@ -97,20 +97,23 @@ def test_report_shows_the_latest_ranking_and_ladder_studies(smoke_study, tmp_pat
     from pipeline.stages import eval as evaluate
     from pipeline.stages import report
 
-    def sections(page: str) -> tuple[str, str]:
-        start = page.index("Study: Table 1")
-        ladder = page.index("Study: the oracle ladder")
-        return page[start:ladder], page[ladder : page.index("<h2", ladder + 1)]
+    def sections(page: str) -> tuple[str, str, str]:
+        """(Table 1, Table 1 on attitude, ladder) sections of the report."""
+        starts = [page.index(f"Study: {name}") for name in ("Table 1 with", "Table 1 on", "the ")]
+        ends = [*starts[1:], page.index("<h2", starts[-1] + 1)]
+        ranking, attitude, ladder = (page[a:b] for a, b in zip(starts, ends, strict=True))
+        return ranking, attitude, ladder
 
     out = tmp_path / "report.html"
     overrides = [*smoke_study["overrides"], f"report.path={out}"]
     with tracking_uri(smoke_study["uri"]):  # the report needs an eval run: the cheapest one
         evaluate.main([*smoke_study["overrides"], "eval.models=[expert]", "eval.levels=[[0,0]]"])
         report.main(overrides)
-        ranking, ladder = sections(out.read_text())
+        ranking, attitude, ladder = sections(out.read_text())
         assert smoke_study["result"].run_id in ranking
         assert "<td>BC-pose-vel</td>" in ranking and "<td>BCE-UI1 - BC</td>" in ranking
-        assert "rows are there" in ladder
+        assert "flew in the study of Table 1 above" in ladder
+        assert "make attitude" in attitude  # no study flew the ensembles on attitude yet
 
         later = study.main(
             [
@@ -123,9 +126,10 @@ def test_report_shows_the_latest_ranking_and_ladder_studies(smoke_study, tmp_pat
             ]
         )
         report.main(overrides)
-    ranking, ladder = sections(out.read_text())
+    ranking, attitude, ladder = sections(out.read_text())
     assert smoke_study["result"].run_id in ranking and later.run_id not in ranking
     assert later.run_id in ladder
-    for model in ("BC-pose", "BC-pose-vel", "BC-vel"):
+    for model in ("BC-pose", "BC-pose-vel", "BC-vel", "BC-pose-att", "BC-att"):
         assert f"<td>{model}</td>" in ladder
-    assert "<td>BC-pose - BC</td>" in ladder
+    assert "<td>BC-pose - BC</td>" in ladder and "<td>BC-att - BC</td>" in ladder
+    assert "make attitude" in attitude  # the ladder's BC-att is a rung, not that study

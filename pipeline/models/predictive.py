@@ -14,7 +14,7 @@ command between two good ones.
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import torch
@@ -72,12 +72,20 @@ def ladder_models(members: int) -> dict[str, ModelSpec]:
         "BC-vel": ModelSpec("BC-vel", "bc", 1, 1, ("latent", "velocity")),
         "BCE-UI5-vel": ModelSpec("BCE-UI5-vel", "ensemble", 5, members, ("latent", "velocity")),
         "BC-pose-att": ModelSpec("BC-pose-att", "bc", 1, 1, ("gate_pose", "attitude")),
-        "BC-att": ModelSpec("BC-att", "bc", 1, 1, ATTITUDE),
-        **{
-            f"BCE-UI{n}-att": ModelSpec(f"BCE-UI{n}-att", "ensemble", n, members, ATTITUDE)
-            for n in (1, 3, 5)
-        },
     }
+
+
+def attitude_models(members: int) -> dict[str, ModelSpec]:
+    """The paper's models with the drone's roll and pitch (its IMU) beside z (beyond the paper)."""
+    return {
+        f"{spec.name}-att": replace(spec, name=f"{spec.name}-att", inputs=ATTITUDE)
+        for spec in paper_models(members).values()
+    }
+
+
+def named_models(members: int) -> dict[str, ModelSpec]:
+    """Every learned model eval.models may name, except the generic BCE."""
+    return {**paper_models(members), **ladder_models(members), **attitude_models(members)}
 
 
 class PredictivePolicy(nn.Module):

@@ -28,7 +28,7 @@ from omegaconf import DictConfig
 from pipeline import cli, tables, tracking
 from pipeline.config import ensure_writable_dir, load_config, project_path
 from pipeline.errors import StageInputError
-from pipeline.models.predictive import ladder_models, paper_models
+from pipeline.models.predictive import attitude_models, ladder_models, paper_models
 
 STYLE = """
 body { font-family: system-ui, sans-serif; max-width: 1100px; margin: 2em auto; color: #222; }
@@ -199,20 +199,23 @@ def flown_models(run: Run) -> set[str]:
     return set(ast.literal_eval(run.data.params.get("eval.models", "[]")))
 
 
-def latest_studies(cfg: DictConfig) -> tuple[Run | None, Run | None]:
-    """The latest study that flew one of the paper's ensemble models (Table 1) and the latest
-    that flew a ladder model; one run can be both. A later ladder-only study therefore does not
-    hide the ranking, nor a later ranking study the ladder."""
-    paper = set(paper_models(1)) - {"BC"}
-    ladder = set(ladder_models(1))
-    ranking = oracle = None
+STUDY_KINDS = {  # section of the report: the models whose flights mark a study of that kind
+    "ranking": {m.name for m in paper_models(1).values() if m.head == "ensemble"},  # make study
+    "attitude": {m.name for m in attitude_models(1).values() if m.head == "ensemble"},
+    "ladder": set(ladder_models(1)),  # make ladder
+}
+
+
+def latest_studies(cfg: DictConfig) -> dict[str, Run | None]:
+    """The latest study of each kind of STUDY_KINDS (one run can be several): a later study of
+    one kind does not hide the latest of another."""
+    latest: dict[str, Run | None] = dict.fromkeys(STUDY_KINDS)
     for run in tracking.top_level_runs(cfg, "study", limit=1000):
         models = flown_models(run)
-        if ranking is None and models & paper:
-            ranking = run
-        if oracle is None and models & ladder:
-            oracle = run
-    return ranking, oracle
+        for kind, marks in STUDY_KINDS.items():
+            if latest[kind] is None and models & marks:
+                latest[kind] = run
+    return latest
 
 
 def study_tables(page: Page, run: Run, what: str) -> None:
@@ -232,20 +235,25 @@ def study_tables(page: Page, run: Run, what: str) -> None:
 
 def section_study(page: Page, cfg: DictConfig) -> None:
     """The latest `make study` of the paper's models (Table 1 over seeds and tracks, paired
-    differences) and the latest study of the oracle ladder (where gates are lost)."""
-    ranking, oracle = latest_studies(cfg)
-    page.heading("Study: Table 1 with several trainings and many tracks")
-    if ranking is None:
-        page.note("No study of the paper's models at this scale yet: make study.")
-    else:
-        study_tables(page, ranking, "Table 1")
-    page.heading("Study: the oracle ladder (where gates are lost)")
-    if oracle is None:
-        page.note("No study of the ladder at this scale yet: make ladder.")
-    elif ranking is not None and oracle.info.run_id == ranking.info.run_id:
-        page.note("The ladder models flew in the Table 1 study above: their rows are there.")
-    else:
-        study_tables(page, oracle, "The ladder")
+    differences), the latest of the same models on camera + attitude, and the latest study of
+    the oracle ladder (where gates are lost)."""
+    latest = latest_studies(cfg)
+    sections = {
+        "ranking": ("Study: Table 1 with several trainings and many tracks", "Table 1", "study"),
+        "attitude": ("Study: Table 1 on camera + attitude", "Table 1 on attitude", "attitude"),
+        "ladder": ("Study: the oracle ladder (where gates are lost)", "The ladder", "ladder"),
+    }
+    shown: dict[str, str] = {}
+    for kind, (heading, what, target) in sections.items():
+        page.heading(heading)
+        run = latest[kind]
+        if run is None:
+            page.note(f"No such study at this scale yet: make {target}.")
+        elif run.info.run_id in shown:
+            page.note(f"These models flew in the study of {shown[run.info.run_id]} above.")
+        else:
+            study_tables(page, run, what)
+            shown[run.info.run_id] = what
 
 
 def section_sweeps(page: Page, cfg: DictConfig) -> None:
