@@ -80,8 +80,8 @@ bench: setup ## benchmarks, logged to MLflow with stage=bench
 	$(PY) -m benchmarks.run scale=$(SCALE) $(ARGS)
 
 lint: setup ## ruff (lint rules, formatting) and mypy (types of pipeline/, settings in pyproject.toml)
-	$(PY) -m ruff check pipeline tests benchmarks
-	$(PY) -m ruff format --check pipeline tests benchmarks
+	$(PY) -m ruff check pipeline tests benchmarks docs/analysis
+	$(PY) -m ruff format --check pipeline tests benchmarks docs/analysis
 	$(PY) -m mypy
 
 test-fast: setup ## the unit tests only, about a minute (pytest -m "not slow and not faults")
