@@ -1,6 +1,7 @@
 # Control policies on the frozen CM-VAE latent (`make train-ensemble`).
 inputs: [latent]         # latent (z ~ q(z|x), the paper) | gate_pose (true next gate: privileged) |
-                         # velocity (heading-frame odometry); any distinct combination
+                         # velocity (heading-frame odometry) | attitude (roll, pitch: the IMU);
+                         # any distinct combination
 kinds: [bc, ensemble]    # which policies make train-ensemble trains
 datasets: [policy]       # policy-kind files of datasets/<scale>/ to train on (make dagger adds dagger)
 members: 5               # ensemble size M; any first m members can be used at test time
