@@ -262,6 +262,7 @@ class Vae:
     gate_head: GateHead = MISSING
     beta: float = MISSING
     gate_weight: float = MISSING
+    decode_attitude: bool = MISSING
     lr: float = MISSING
     batch_size: int = MISSING
     epochs: int = MISSING

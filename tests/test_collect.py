@@ -61,6 +61,17 @@ def test_perception_labels_are_in_view_and_in_range(smoke_data):
     assert np.abs(pose[:, 2] - np.pi / 2).max() <= np.radians(38.25) + 1e-6
 
 
+def test_perception_attitude_is_the_drawn_tilt(smoke_data):
+    cfg = load_config(smoke_data["overrides"])
+    tilt = np.radians(cfg.collect.perception.roll_pitch_deg)
+    with h5py.File(smoke_data["paths"]["perception"]) as file:
+        attitude = file["attitude"][:]
+    assert attitude.shape == (len(attitude), 2) and np.abs(attitude).max() <= tilt + 1e-6
+    # uniform draws over [-tilt, tilt]: spread out and uncorrelated between roll and pitch
+    assert attitude.std(axis=0).min() > 0.4 * tilt
+    assert abs(np.corrcoef(attitude.T)[0, 1]) < 0.3
+
+
 def test_mlflow_run(smoke_data):
     mlflow.set_tracking_uri(smoke_data["uri"])
     runs = mlflow.search_runs(

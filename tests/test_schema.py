@@ -8,6 +8,7 @@ from pipeline.data.schema import (
     DatasetWriter,
     content_hash,
     open_dataset,
+    read_column,
     verify,
 )
 
@@ -17,6 +18,7 @@ def batch(n, seed=0):
     return {
         "images": rng.integers(0, 255, (n, 64, 64, 3), dtype=np.uint8),
         "gate_pose": rng.normal(size=(n, 4)).astype(np.float32),
+        "attitude": rng.normal(size=(n, 2)).astype(np.float32),
         "episode": np.zeros(n, dtype=np.int32),
     }
 
@@ -97,6 +99,7 @@ def test_missing_file_and_bad_batch(tmp_path):
 def policy_batch(n, seed=0):
     rng = np.random.default_rng(seed)
     out = batch(n, seed)
+    del out["attitude"]  # a policy file's attitude is in its state
     out.update(
         commands=rng.normal(size=(n, 4)).astype(np.float32),
         executed=rng.normal(size=(n, 4)).astype(np.float32),
@@ -187,3 +190,30 @@ def test_reading_a_damaged_chunk_inside_open_dataset_is_a_dataset_error(tmp_path
     flip_chunk_bytes(path, "images")
     with pytest.raises(DatasetError, match="is damaged"), open_dataset(path) as file:
         file["images"][:]
+
+
+def test_attitude_is_a_column_of_perception_files_and_read_from_the_state_of_policy_files(
+    tmp_path,
+):
+    perception = batch(6)
+    policy = policy_batch(6, seed=1)
+    with DatasetWriter(tmp_path / "p.h5", "perception", (64, 64), {"seed": 0}) as writer:
+        writer.append(perception)
+    with DatasetWriter(tmp_path / "q.h5", "policy", (64, 64), {"seed": 0}) as writer:
+        writer.append(policy)
+    with open_dataset(tmp_path / "p.h5") as file:
+        np.testing.assert_array_equal(read_column(file, "attitude"), perception["attitude"])
+    with open_dataset(tmp_path / "q.h5") as file:
+        # the state vector is position (3), roll, pitch, yaw, velocity (3), body rates (3)
+        np.testing.assert_array_equal(read_column(file, "attitude"), policy["state"][:, 3:5])
+        np.testing.assert_array_equal(read_column(file, "gate_pose"), policy["gate_pose"])
+
+
+def test_a_perception_file_without_attitude_asks_for_a_recollection(tmp_path):
+    path = tmp_path / "old.h5"
+    with DatasetWriter(path, "perception", (64, 64), {"seed": 0}) as writer:
+        writer.append(batch(3))
+    with h5py.File(path, "a") as file:
+        del file["attitude"]
+    with pytest.raises(DatasetError, match=r"lacks columns \['attitude'\]; collect it again"):
+        check(path, "perception")

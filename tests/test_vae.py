@@ -1,6 +1,8 @@
 """The CM-VAE: maths, shapes, and real smoke-scale training through MLflow."""
 
+import h5py
 import mlflow
+import numpy as np
 import pytest
 import torch
 from torch.distributions import Normal, kl_divergence
@@ -10,7 +12,7 @@ from pipeline.config import ConfigError, load_config
 from pipeline.data.schema import content_hash
 from pipeline.errors import StageInputError
 from pipeline.models import store
-from pipeline.models.cmvae import CMVAE, gaussian_kl
+from pipeline.models.cmvae import CMVAE, gaussian_kl, vae_loss
 from pipeline.stages import train_vae
 from tests.conftest import dataset_inputs, tracking_uri
 
@@ -24,12 +26,40 @@ def test_kl_matches_torch_distributions():
 
 @pytest.mark.parametrize("decoder", ["light", "reference"])
 @pytest.mark.parametrize("gate_head", ["unconstrained", "constrained"])
-def test_shapes(decoder, gate_head):
-    model = CMVAE(10, decoder, gate_head)
-    recon, gate, mu, logvar = model(torch.rand(3, 3, 64, 64) * 2 - 1)
-    assert recon.shape == (3, 3, 64, 64) and gate.shape == (3, 4)
+@pytest.mark.parametrize("decode_attitude", [False, True])
+def test_shapes(decoder, gate_head, decode_attitude):
+    model = CMVAE(10, decoder, gate_head, decode_attitude)
+    recon, estimate, mu, logvar = model(torch.rand(3, 3, 64, 64) * 2 - 1)
+    assert recon.shape == (3, 3, 64, 64) and estimate.shape == (3, 6 if decode_attitude else 4)
     assert mu.shape == logvar.shape == (3, 10)
     assert recon.abs().max() <= 1.0
+    torch.testing.assert_close(model.gate_pose(mu), model.gate(mu)[:, :4])
+    if decode_attitude:
+        torch.testing.assert_close(model.attitude(mu), model.gate(mu)[:, 4:])
+    else:
+        with pytest.raises(ValueError, match="trained without vae.decode_attitude"):
+            model.attitude(mu)
+
+
+def test_the_constrained_head_needs_a_latent_dimension_per_estimate():
+    CMVAE(4, "light", "constrained")
+    with pytest.raises(ValueError, match=r"latent_dim >= 6 .*got 5"):
+        CMVAE(5, "light", "constrained", decode_attitude=True)
+
+
+def test_the_attitude_loss_is_its_own_mean_added_with_the_gate_weight():
+    torch.manual_seed(0)
+    images = torch.rand(4, 3, 64, 64) * 2 - 1
+    recon, estimate = torch.rand(4, 3, 64, 64), torch.randn(4, 6)
+    mu, logvar = torch.randn(4, 10), torch.randn(4, 10)
+    gate, attitude = torch.randn(4, 4), torch.randn(4, 2)
+    out = (recon, estimate, mu, logvar)
+    without = vae_loss((recon, estimate[:, :4], mu, logvar), images, gate, 0.05, 3.0)
+    with_attitude = vae_loss(out, images, gate, 0.05, 3.0, attitude)
+    expected = ((estimate[:, 4:] - attitude) ** 2).mean()
+    torch.testing.assert_close(with_attitude["attitude_mse"], expected)
+    torch.testing.assert_close(with_attitude["loss"], without["loss"] + 3.0 * expected)
+    torch.testing.assert_close(with_attitude["gate_mse"], without["gate_mse"])
 
 
 def test_training_run(smoke_models):
@@ -107,3 +137,30 @@ def test_bad_input(tmp_path, mlflow_store):
         train_vae.main(["scale=smoke", "vae.latent_dim=0"])
     with pytest.raises(ConfigError, match="vae.decoder takes one of light, reference, got 'huge'"):
         train_vae.main(["scale=smoke", "vae.decoder=huge"])
+
+
+def test_a_cm_vae_decoding_the_attitude_trains_and_logs_its_error_per_level(
+    smoke_data, mlflow_store
+):
+    """vae.decode_attitude at smoke scale, in a store of its own (the shared one keeps its
+    latest CM-VAE): the held-out roll and pitch errors match an independent computation."""
+    overrides = [*smoke_data["overrides"], "vae.decode_attitude=true"]
+    run_id = train_vae.main(overrides)
+    run = mlflow.get_run(run_id)
+    for name in ("val_attitude_mse", "val_attitude_mae_roll", "val_attitude_mae_pitch"):
+        assert name in run.data.metrics, (name, sorted(run.data.metrics))
+    model = store.cmvae_from_payload(store.load_weights(run_id, store.CMVAE_WEIGHTS))
+    assert model.decode_attitude
+    path = smoke_data["paths"]["heldout-1.5-2.5"]
+    with h5py.File(path) as file:
+        images, state = file["images"][:], file["state"][:]
+    with torch.no_grad():
+        mu, _ = model.encode(torch.from_numpy(images).movedim(-1, 1).float() / 127.5 - 1.0)
+        estimate = model.gate(mu)[:, 4:].numpy() * (np.pi / 2)
+    error = np.degrees(np.abs(estimate - state[:, 3:5])).mean(axis=0)
+    logged = [run.data.metrics[f"heldout-1.5-2.5_attitude_mae_{k}"] for k in ("roll", "pitch")]
+    np.testing.assert_allclose(logged, error, rtol=1e-4)
+    registered = mlflow.pyfunc.load_model("models:/drone-racing-cmvae@smoke-latest")
+    assert store.registered_run("models:/drone-racing-cmvae@smoke-latest") == run_id
+    registered = registered.predict(images[:5])
+    np.testing.assert_allclose(registered["attitude"], estimate[:5], rtol=1e-4, atol=1e-6)

@@ -18,7 +18,7 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, Sampler, TensorDataset
 
-from pipeline.data.schema import open_dataset
+from pipeline.data.schema import open_dataset, read_column
 from pipeline.seeding import derive_seed
 
 
@@ -30,7 +30,7 @@ def load_columns(
     for path, kind in sources:
         with open_dataset(path, kind, image_size) as file:
             for name in columns:
-                parts[name].append(torch.from_numpy(file[name][:]))
+                parts[name].append(torch.from_numpy(read_column(file, name)))
     return {name: torch.cat(tensors) for name, tensors in parts.items()}
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
 
 import torch
@@ -31,3 +32,15 @@ class RangeNormaliser:
     def scale(self) -> torch.Tensor:
         """d(physical)/d(normalised), for turning normalised errors or deviations into units."""
         return 0.5 * (self.high - self.low)
+
+
+def normalised_attitude(roll_pitch: torch.Tensor) -> torch.Tensor:
+    """Roll and pitch (rad) in units of pi/2: a fixed unit, not a setting (a quadrotor in flight
+    stays well inside +-90 deg). The policies' `attitude` input and the CM-VAE's attitude
+    target share it."""
+    return roll_pitch.float() / (0.5 * math.pi)
+
+
+def physical_attitude(normalised: torch.Tensor) -> torch.Tensor:
+    """The inverse of `normalised_attitude`: radians."""
+    return normalised.float() * (0.5 * math.pi)

@@ -2,12 +2,14 @@
 
 Two kinds share one layout. Every file has `images` uint8 (N, H, W, 3), `gate_pose` float32
 (N, 4) in metres and radians (r, theta, psi, phi; see `pipeline.sim.geometry`) and `episode`
-int32 (N,). Policy files add `commands` float32 (N, 4) (the expert's label, heading frame),
-`executed` float32 (N, 4) (what was flown, perturbation included), `state` float32 (N, 12)
-and `step` int32 (N,). The labelled held-out sets on noisy tracks (`heldout_name`) are
-policy-kind files. Attributes: schema_version, kind, seed, config (YAML), config_hash,
-image_size, content_hash (computed while writing). Every chunk carries a Fletcher-32 checksum,
-so a damaged chunk fails to read instead of returning wrong values.
+int32 (N,). Perception files add `attitude` float32 (N, 2), the camera's roll and pitch (rad),
+which `read_column` also gives for policy files, from their `state`. Policy files add
+`commands` float32 (N, 4) (the expert's label, heading frame), `executed` float32 (N, 4) (what
+was flown, perturbation included), `state` float32 (N, 12) and `step` int32 (N,). The
+labelled held-out sets on noisy tracks (`heldout_name`) are policy-kind files. Attributes:
+schema_version, kind, seed, config (YAML), config_hash, image_size, content_hash (computed
+while writing). Every chunk carries a Fletcher-32 checksum, so a damaged chunk fails to read
+instead of returning wrong values.
 """
 
 from __future__ import annotations
@@ -35,6 +37,7 @@ COLUMNS: dict[str, dict[str, tuple[np.dtype, tuple[int, ...]]]] = {
     "perception": {
         "images": (np.dtype(np.uint8), ()),  # trailing shape set from image_size
         "gate_pose": (np.dtype(np.float32), (4,)),
+        "attitude": (np.dtype(np.float32), (2,)),
         "episode": (np.dtype(np.int32), ()),
     },
     "policy": {
@@ -180,7 +183,7 @@ def _open_checked(path: Path, kind: str | None, image_size) -> h5py.File:
             raise DatasetError(f"{path} is a {found_kind} dataset, expected {kind}")
         missing = set(COLUMNS[found_kind]) - set(file.keys())
         if missing:
-            raise DatasetError(f"{path} lacks columns {sorted(missing)}")
+            raise DatasetError(f"{path} lacks columns {sorted(missing)}; {RECOLLECT}")
         lengths = {name: len(file[name]) for name in COLUMNS[found_kind]}
         if len(set(lengths.values())) != 1:
             raise DatasetError(
@@ -198,6 +201,16 @@ def _open_checked(path: Path, kind: str | None, image_size) -> h5py.File:
         file.close()
         raise
     return file
+
+
+ROLL_PITCH = slice(3, 5)  # of the (N, 12) `state` column: position, rpy, velocity, body rates
+
+
+def read_column(file: h5py.File, name: str) -> np.ndarray:
+    """A whole column; `attitude` (N, 2 roll and pitch, rad) also from a policy file's state."""
+    if name == "attitude" and str(file.attrs["kind"]) == "policy":
+        return file["state"][:, ROLL_PITCH]
+    return file[name][:]
 
 
 def heldout_name(radius_noise: float, height_noise: float) -> str:

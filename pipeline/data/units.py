@@ -89,6 +89,7 @@ def perception_shard(index: int) -> dict[str, np.ndarray]:
     count = min(spec["shard_size"], spec["images"] - index * spec["shard_size"])
     images: list[np.ndarray] = []
     poses: list[np.ndarray] = []
+    attitudes: list[np.ndarray] = []
     while len(images) < count:
         gate = track.gates[int(rng.integers(len(track.gates)))]
         sample = sample_perception_pose(rng, gate, spec, fov)
@@ -97,9 +98,11 @@ def perception_shard(index: int) -> dict[str, np.ndarray]:
         position, rpy, pose = sample
         images.append(world.render_from(position, rpy))
         poses.append(pose)
+        attitudes.append(rpy[:2])
     return {
         "images": np.stack(images),
         "gate_pose": np.asarray(poses, dtype=np.float32),
+        "attitude": np.asarray(attitudes, dtype=np.float32),
         "episode": np.full(count, index, dtype=np.int32),
     }
 

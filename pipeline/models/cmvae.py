@@ -3,7 +3,9 @@
 Encoder: Dronet / ResNet-8 on 64x64 RGB in [-1, 1] giving the mean and log-variance of a
 `latent_dim` Gaussian. Decoders: the reference transposed-conv stack, or a lighter 4-layer one.
 Gate estimator: one linear layer on z (unconstrained), or z[0..3] each through its own MLP to
-one gate coordinate (constrained).
+one gate coordinate (constrained). With `decode_attitude` (beyond the paper) the same head also
+estimates the camera's roll and pitch (z[4..5] in the constrained head), so that z carries the
+tilt the expert's level-frame commands depend on (README, "The missing input").
 """
 
 from __future__ import annotations
@@ -13,6 +15,9 @@ from torch import nn
 from torch.nn import functional as F
 
 from pipeline.choices import Decoder, GateHead, values
+
+GATE_OUTPUTS = 4  # r, theta, psi, phi (pipeline.sim.geometry.GATE_POSE_FIELDS)
+ATTITUDE_OUTPUTS = 2  # roll, pitch
 
 
 def gaussian_kl(mu: torch.Tensor, logvar: torch.Tensor) -> torch.Tensor:
@@ -108,13 +113,13 @@ class LightDecoder(nn.Module):
 class ConstrainedGateHead(nn.Module):
     """Each of z[0..3] alone predicts one gate coordinate (the 'constrained' CM-VAE)."""
 
-    def __init__(self):
+    def __init__(self, outputs: int = GATE_OUTPUTS):
         super().__init__()
         self.heads = nn.ModuleList(
             nn.Sequential(
                 nn.Linear(1, 64), nn.ReLU(), nn.Linear(64, 32), nn.ReLU(), nn.Linear(32, 1)
             )
-            for _ in range(4)
+            for _ in range(outputs)
         )
 
     def forward(self, z: torch.Tensor) -> torch.Tensor:
@@ -126,7 +131,9 @@ GATE_HEADS = values(GateHead)
 
 
 class CMVAE(nn.Module):
-    def __init__(self, latent_dim: int, decoder: str, gate_head: str):
+    def __init__(
+        self, latent_dim: int, decoder: str, gate_head: str, decode_attitude: bool = False
+    ):
         super().__init__()
         if latent_dim < 1:
             raise ValueError(f"vae.latent_dim must be at least 1, got {latent_dim}")
@@ -134,36 +141,62 @@ class CMVAE(nn.Module):
             raise ValueError(f"unknown vae.decoder {decoder!r}; accepted: {list(values(Decoder))}")
         if gate_head not in GATE_HEADS:
             raise ValueError(f"unknown vae.gate_head {gate_head!r}; accepted: {list(GATE_HEADS)}")
-        if gate_head == "constrained" and latent_dim < 4:
-            raise ValueError("the constrained gate head needs vae.latent_dim >= 4")
-        self.latent_dim = latent_dim
+        outputs = GATE_OUTPUTS + (ATTITUDE_OUTPUTS if decode_attitude else 0)
+        if gate_head == "constrained" and latent_dim < outputs:
+            raise ValueError(
+                f"the constrained gate head needs vae.latent_dim >= {outputs} "
+                f"(one latent dimension per estimated coordinate), got {latent_dim}"
+            )
+        self.latent_dim, self.decode_attitude = latent_dim, decode_attitude
         self.encoder = DronetEncoder(latent_dim)
         self.decoder = DECODERS[Decoder(decoder)](latent_dim)
         self.gate = (
-            nn.Linear(latent_dim, 4) if gate_head == "unconstrained" else ConstrainedGateHead()
+            nn.Linear(latent_dim, outputs)
+            if gate_head == "unconstrained"
+            else ConstrainedGateHead(outputs)
         )
 
     def encode(self, images: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Images (B, 3, 64, 64) in [-1, 1] -> (mu, logvar), each (B, latent_dim)."""
         return self.encoder(images)
 
+    def gate_pose(self, z: torch.Tensor) -> torch.Tensor:
+        """The normalised next-gate pose estimated from z, (B, 4)."""
+        return self.gate(z)[:, :GATE_OUTPUTS]
+
+    def attitude(self, z: torch.Tensor) -> torch.Tensor:
+        """The normalised roll and pitch estimated from z, (B, 2) (`decode_attitude` only)."""
+        if not self.decode_attitude:
+            raise ValueError("this CM-VAE was trained without vae.decode_attitude")
+        return self.gate(z)[:, GATE_OUTPUTS:]
+
     def forward(self, images: torch.Tensor, sample: bool = True):
+        """(reconstruction, estimated targets (gate pose, then attitude), mu, logvar)."""
         mu, logvar = self.encode(images)
         z = mu + torch.randn_like(mu) * (0.5 * logvar).exp() if sample else mu
         return self.decoder(z), self.gate(z), mu, logvar
 
 
 def vae_loss(
-    model_out, images: torch.Tensor, gate_target: torch.Tensor, beta: float, gate_weight: float
+    model_out,
+    images: torch.Tensor,
+    gate_target: torch.Tensor,
+    beta: float,
+    gate_weight: float,
+    attitude_target: torch.Tensor | None = None,
 ) -> dict[str, torch.Tensor]:
-    """MSE(image) + gate_weight * MSE(normalised gate) + beta * KL (mean over batch and dims)."""
-    recon, gate, mu, logvar = model_out
+    """MSE(image) + gate_weight * (MSE(normalised gate) [+ MSE(normalised attitude)]) + beta *
+    KL (mean over batch and dims). The attitude is a separate mean, so adding it leaves the
+    gate pose's weight as it was."""
+    recon, estimate, mu, logvar = model_out
     recon_mse = F.mse_loss(recon.float(), images.float())
-    gate_mse = F.mse_loss(gate.float(), gate_target.float())
+    gate_mse = F.mse_loss(estimate[:, :GATE_OUTPUTS].float(), gate_target.float())
     kl = gaussian_kl(mu.float(), logvar.float()).mean()
-    return {
-        "loss": recon_mse + gate_weight * gate_mse + beta * kl,
-        "recon_mse": recon_mse,
-        "gate_mse": gate_mse,
-        "kl": kl,
-    }
+    losses = {"recon_mse": recon_mse, "gate_mse": gate_mse, "kl": kl}
+    cross_modal = gate_mse
+    if attitude_target is not None:
+        losses["attitude_mse"] = F.mse_loss(
+            estimate[:, GATE_OUTPUTS:].float(), attitude_target.float()
+        )
+        cross_modal = cross_modal + losses["attitude_mse"]
+    return {"loss": recon_mse + gate_weight * cross_modal + beta * kl, **losses}

@@ -17,13 +17,13 @@ same function builds the inputs for training (dataset columns) and flight (env o
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 
 import torch
 
 from pipeline.choices import PolicyInput, values
-from pipeline.data.normalisation import RangeNormaliser
+from pipeline.data.normalisation import RangeNormaliser, normalised_attitude
+from pipeline.data.schema import ROLL_PITCH
 
 INPUTS = values(PolicyInput)
 EXACT_LOGVAR = -60.0  # log-variance of an input known exactly: sigma = exp(-30) ~ 1e-13
@@ -86,7 +86,7 @@ def policy_inputs(
             value = velocity.normalise(heading_velocity(state.float()))
         else:
             assert state is not None, "the attitude input needs the vehicle state"
-            value = state[..., 3:5].float() / (0.5 * math.pi)  # roll, pitch
+            value = normalised_attitude(state[..., ROLL_PITCH])
         means.append(value)
         logvars.append(torch.full_like(value, EXACT_LOGVAR))
     return torch.cat(means, dim=-1), torch.cat(logvars, dim=-1)

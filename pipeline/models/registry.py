@@ -28,7 +28,7 @@ from mlflow.pyfunc.model import PythonModel
 from mlflow.tracking import MlflowClient
 
 from pipeline.data.dataset import images_to_tensor
-from pipeline.data.normalisation import RangeNormaliser
+from pipeline.data.normalisation import RangeNormaliser, physical_attitude
 from pipeline.models.predictive import ModelSpec, policy_for
 from pipeline.models.store import build_head, cmvae_from_payload
 
@@ -55,7 +55,8 @@ def _frames(model_input: Any) -> torch.Tensor:
 
 
 class CMVAEModel(PythonModel):
-    """Frames -> q(z|x) (mu, logvar) and the predicted next-gate pose (r, theta, psi, phi)."""
+    """Frames -> q(z|x) (mu, logvar) and the predicted next-gate pose (r, theta, psi, phi), and
+    the camera's roll and pitch (rad) from a CM-VAE trained with vae.decode_attitude."""
 
     def load_context(self, context) -> None:
         payload = _load(context.artifacts["cmvae"])
@@ -65,8 +66,11 @@ class CMVAEModel(PythonModel):
     @torch.no_grad()
     def predict(self, context, model_input, params=None) -> dict[str, np.ndarray]:
         mu, logvar = self.model.encode(images_to_tensor(_frames(model_input)))
-        gate = self.gate_ranges.denormalise(self.model.gate(mu))
-        return {"mu": mu.numpy(), "logvar": logvar.numpy(), "gate_pose": gate.numpy()}
+        gate = self.gate_ranges.denormalise(self.model.gate_pose(mu))
+        out = {"mu": mu.numpy(), "logvar": logvar.numpy(), "gate_pose": gate.numpy()}
+        if self.model.decode_attitude:
+            out["attitude"] = physical_attitude(self.model.attitude(mu)).numpy()
+        return out
 
 
 class FlyingPolicy(PythonModel):

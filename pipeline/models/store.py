@@ -94,7 +94,10 @@ def load_cmvae_payload(cfg: DictConfig, vae_run_id: str | None = None) -> tuple[
 def cmvae_from_payload(payload: dict) -> CMVAE:
     """The CM-VAE of a saved weights payload, in eval mode."""
     vae = payload["vae"]
-    model = CMVAE(vae["latent_dim"], vae["decoder"], vae["gate_head"])
+    # Payloads written before vae.decode_attitude existed estimate the gate pose only.
+    model = CMVAE(
+        vae["latent_dim"], vae["decoder"], vae["gate_head"], vae.get("decode_attitude", False)
+    )
     model.load_state_dict(payload["state_dict"])
     return model.eval()
 

@@ -9,7 +9,7 @@ import lightning as L
 import torch
 
 from pipeline.data.dataset import images_to_tensor
-from pipeline.data.normalisation import RangeNormaliser
+from pipeline.data.normalisation import RangeNormaliser, normalised_attitude, physical_attitude
 from pipeline.models.cmvae import CMVAE, vae_loss
 from pipeline.sim.geometry import GATE_POSE_FIELDS
 
@@ -27,9 +27,16 @@ def gate_pose_mae(
     return out
 
 
+def attitude_mae(predicted: torch.Tensor, true: torch.Tensor) -> dict[str, torch.Tensor]:
+    """Mean absolute error (deg) of normalised roll/pitch estimates against radians."""
+    error = (physical_attitude(predicted) - true.float()).abs() * (180.0 / math.pi)
+    return {"roll": error[:, 0].mean(), "pitch": error[:, 1].mean()}
+
+
 @torch.no_grad()
-def predict_gate_pose(model: CMVAE, images: torch.Tensor, batch: int = 512) -> torch.Tensor:
-    """The mean of q(z|x) through the gate head (normalised) for uint8 frames."""
+def predict_targets(model: CMVAE, images: torch.Tensor, batch: int = 512) -> torch.Tensor:
+    """The mean of q(z|x) through the gate head for uint8 frames: the normalised gate pose,
+    then (with `decode_attitude`) the normalised roll and pitch."""
     model.eval()
     predicted = []
     for start in range(0, len(images), batch):
@@ -39,36 +46,41 @@ def predict_gate_pose(model: CMVAE, images: torch.Tensor, batch: int = 512) -> t
 
 
 class CMVAEModule(L.LightningModule):
-    """Batches are (uint8 images NHWC, gate_pose in metres and radians)."""
+    """Batches are (uint8 images NHWC, gate_pose in metres and radians[, roll and pitch in
+    radians with `decode_attitude`])."""
 
     def __init__(self, vae: dict[str, Any], gate_ranges: dict[str, Any]):
         super().__init__()
         self.save_hyperparameters(logger=False)  # in the checkpoint; the run has the config
-        self.model = CMVAE(vae["latent_dim"], vae["decoder"], vae["gate_head"])
+        self.model = CMVAE(
+            vae["latent_dim"], vae["decoder"], vae["gate_head"], vae["decode_attitude"]
+        )
         self.gate_norm = RangeNormaliser.from_cfg(gate_ranges)
         self.beta, self.gate_weight, self.lr = vae["beta"], vae["gate_weight"], vae["lr"]
         self.channels_last = vae["channels_last"]
 
-    def _prepare(self, batch) -> tuple[torch.Tensor, torch.Tensor]:
-        images, gate = batch
+    def _prepare(self, batch) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+        """(images in [-1, 1], normalised gate pose, normalised attitude or None)."""
+        images, gate, *attitude = batch
         x = images_to_tensor(images)
         if self.channels_last:
             x = x.contiguous(memory_format=torch.channels_last)
-        return x, self.gate_norm.normalise(gate.float())
+        target = normalised_attitude(attitude[0]) if self.model.decode_attitude else None
+        return x, self.gate_norm.normalise(gate.float()), target
 
     def training_step(self, batch, batch_idx: int) -> torch.Tensor:
-        x, gate = self._prepare(batch)
-        losses = vae_loss(self.model(x), x, gate, self.beta, self.gate_weight)
+        x, gate, attitude = self._prepare(batch)
+        losses = vae_loss(self.model(x), x, gate, self.beta, self.gate_weight, attitude)
         self.log("train_loss", losses["loss"], prog_bar=True, on_step=False, on_epoch=True)
         return losses["loss"]
 
     def validation_step(self, batch, batch_idx: int) -> None:
-        x, gate = self._prepare(batch)
+        x, gate, attitude = self._prepare(batch)
         out = self.model(x)
-        losses = vae_loss(out, x, gate, self.beta, self.gate_weight)
+        losses = vae_loss(out, x, gate, self.beta, self.gate_weight, attitude)
         mu, logvar = out[2], out[3]
         errors = gate_pose_mae(
-            self.model.gate(mu), self.gate_norm.denormalise(gate), self.gate_norm
+            self.model.gate_pose(mu), self.gate_norm.denormalise(gate), self.gate_norm
         )
         metrics = {
             "val_loss": losses["loss"],
@@ -78,6 +90,10 @@ class CMVAEModule(L.LightningModule):
             "posterior_sigma_mean": (0.5 * logvar.float()).exp().mean(),
         }
         metrics.update({f"val_gate_mae_{name}": value for name, value in errors.items()})
+        if attitude is not None:
+            metrics["val_attitude_mse"] = losses["attitude_mse"]
+            tilt = attitude_mae(self.model.attitude(mu), physical_attitude(attitude))
+            metrics.update({f"val_attitude_mae_{name}": value for name, value in tilt.items()})
         self.log_dict(metrics, prog_bar=False, on_step=False, on_epoch=True, batch_size=len(x))
 
     def configure_optimizers(self):

@@ -30,12 +30,18 @@ from pipeline.data.schema import (
     content_hash,
     heldout_name,
     open_dataset,
+    read_column,
     require_dataset,
 )
 from pipeline.models import plots, registry, training
-from pipeline.models.cmvae import CMVAE
+from pipeline.models.cmvae import CMVAE, GATE_OUTPUTS
 from pipeline.models.store import CMVAE_WEIGHTS, save_weights
-from pipeline.models.vae_module import CMVAEModule, gate_pose_mae, predict_gate_pose
+from pipeline.models.vae_module import (
+    CMVAEModule,
+    attitude_mae,
+    gate_pose_mae,
+    predict_targets,
+)
 from pipeline.sim.geometry import GATE_POSE_FIELDS, gate_in_view
 
 
@@ -52,7 +58,7 @@ def validate(cfg: DictConfig) -> list[tuple[Path, str]]:
     """Checks the settings; returns the (path, kind) of every training file."""
     vae = cfg.vae
     try:
-        CMVAE(vae.latent_dim, vae.decoder, vae.gate_head)
+        CMVAE(vae.latent_dim, vae.decoder, vae.gate_head, vae.decode_attitude)
     except ValueError as error:
         raise ConfigError(str(error)) from None
     camera = cfg.sim.camera
@@ -95,9 +101,10 @@ def main(overrides: list[str]) -> str:
     )
     vae = to_python(cfg.vae)
     L.seed_everything(vae["seed"], workers=True)
+    targets = ("gate_pose", "attitude") if vae["decode_attitude"] else ("gate_pose",)
     data = InMemoryDataModule(
         sources,
-        ("images", "gate_pose"),
+        ("images", *targets),
         (cfg.sim.camera.height, cfg.sim.camera.width),
         vae["batch_size"],
         vae["val_fraction"],
@@ -155,7 +162,7 @@ def log_figures(model: CMVAE, data: InMemoryDataModule, gate_norm) -> None:
     x = images_to_tensor(images)
     mu, _ = model.encode(x)
     recon = model.decoder(mu)
-    pred_gate = gate_norm.denormalise(model.gate(mu)).numpy()
+    pred_gate = gate_norm.denormalise(model.gate_pose(mu)).numpy()
     true_gate = gate.numpy().copy()
     degrees = np.array([1.0, 180 / np.pi, 180 / np.pi, 180 / np.pi])
     with tempfile.TemporaryDirectory() as scratch:
@@ -186,8 +193,9 @@ def log_flight_frame_errors(cfg: DictConfig, model: CMVAE, gate_norm) -> None:
     """Gate-pose error on the frames met in flight, per labelled held-out level (never trained
     on): metrics `<set>_gate_mae_<field>` (m, deg), the same on the frames whose next gate is
     inside `collect.perception.in_view` of the field of view (`..._in_view`) and the fraction
-    of such frames (`<set>_in_view_fraction`), and the r error per band of true distance
-    (`vae.distance_bands_m`: `<set>_gate_mae_r_<low>-<high>m`, `<set>_fraction_<low>-<high>m`)."""
+    of such frames (`<set>_in_view_fraction`), the r error per band of true distance
+    (`vae.distance_bands_m`: `<set>_gate_mae_r_<low>-<high>m`, `<set>_fraction_<low>-<high>m`),
+    and with `vae.decode_attitude` the roll and pitch error (`<set>_attitude_mae_<field>`)."""
     directory = project_path(cfg.paths.datasets)
     size = (cfg.sim.camera.height, cfg.sim.camera.width)
     fov = math.radians(cfg.sim.camera.fov_deg)
@@ -198,8 +206,10 @@ def log_flight_frame_errors(cfg: DictConfig, model: CMVAE, gate_norm) -> None:
         with open_dataset(path, "policy", size) as file:
             images = torch.from_numpy(file["images"][:])
             gate_pose = torch.from_numpy(file["gate_pose"][:])
+            attitude = torch.from_numpy(read_column(file, "attitude"))
         tracking.log_dataset(path, content_hash(path), "validation")
-        predicted = predict_gate_pose(model, images)
+        estimates = predict_targets(model, images)
+        predicted = estimates[:, :GATE_OUTPUTS]
         in_view = torch.tensor(
             [gate_in_view(g, fov, cfg.collect.perception.in_view) for g in gate_pose.numpy()]
         )
@@ -219,6 +229,9 @@ def log_flight_frame_errors(cfg: DictConfig, model: CMVAE, gate_norm) -> None:
             if rows.any():
                 errors = gate_pose_mae(predicted[rows], gate_pose[rows], gate_norm)
                 metrics[f"{name}_gate_mae_r_{band}"] = float(errors["r"])
+        if model.decode_attitude:
+            tilt = attitude_mae(estimates[:, GATE_OUTPUTS:], attitude)
+            metrics.update({f"{name}_attitude_mae_{k}": float(v) for k, v in tilt.items()})
         mlflow.log_metrics(metrics)
         print(
             f"train-vae: gate-pose MAE on {name} flight frames:",
