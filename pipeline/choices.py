@@ -47,6 +47,11 @@ class PolicyInput(StrEnum):
     attitude = "attitude"  # the drone's roll and pitch (its IMU)
 
 
+class BcLatent(StrEnum):
+    sample = "sample"  # one z ~ q(z|x), in training and in flight (the paper's baseline)
+    mean = "mean"  # z = mu: the BC sees the latent without the posterior's noise
+
+
 class Propagation(StrEnum):
     mc = "mc"  # the paper's N latent samples
     unscented = "unscented"  # 2d+1 sigma points

@@ -19,6 +19,7 @@ from omegaconf import MISSING
 
 from pipeline.choices import (
     Action,
+    BcLatent,
     Decoder,
     Executor,
     GateHead,
@@ -304,6 +305,7 @@ class Policy:
     val_fraction: float = MISSING
     seed: int = MISSING
     encode_batch: int = MISSING
+    bc_latent: BcLatent = MISSING
     propagation: Propagation = MISSING
     action: Action = MISSING
     unscented: Unscented = MISSING

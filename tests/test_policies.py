@@ -116,3 +116,24 @@ def test_bad_input(smoke_models, tmp_path, mlflow_store):
         train_ensemble.main(smoke_models["overrides"])  # the empty store of `mlflow_store`
     with tracking_uri(smoke_models["uri"]), pytest.raises(ConfigError, match="10-d latent"):
         train_ensemble.main([*smoke_models["overrides"], "vae.latent_dim=8"])
+
+
+def test_bc_latent_mean_trains_on_mu_and_the_ensemble_still_samples():
+    from pipeline.config import load_config, to_python
+    from pipeline.models.policy_module import PolicyModule
+
+    policy = to_python(load_config(["scale=smoke", "policy.bc_latent=mean"]).policy)
+    torch.manual_seed(0)
+    mu, logvar, target = torch.randn(8, 10), torch.zeros(8, 10), torch.randn(8, 4)
+    bc = PolicyModule("bc", policy, 10)
+    first, second = (float(bc.training_step((mu, logvar, target), 0)) for _ in range(2))
+    assert first == second  # no noise drawn
+    with torch.no_grad():
+        expected = float(((bc.net(mu) - target) ** 2).mean())
+    assert first == pytest.approx(expected, rel=1e-6)
+    ensemble = PolicyModule("ensemble", policy, 10)
+    one, two = (float(ensemble.training_step((mu, logvar, target), 0)) for _ in range(2))
+    assert one != two  # unit posterior variance: a fresh z per batch
+    sampling = PolicyModule("bc", {**policy, "bc_latent": "sample"}, 10)
+    a, b = (float(sampling.training_step((mu, logvar, target), 0)) for _ in range(2))
+    assert a != b

@@ -145,3 +145,27 @@ def test_mode_rule_picks_the_heavier_mode_of_a_bimodal_mixture():
     mean = mixture_moments(means, variances).mean
     torch.testing.assert_close(mode, torch.full((1, 4), -1.0), atol=0.02, rtol=0)
     assert float(mean[0, 0]) == pytest.approx(0.2, abs=0.05)
+
+
+@pytest.mark.parametrize("bc_latent", ["sample", "mean"])
+def test_bc_flies_on_the_latent_it_trained_on(bc_latent):
+    from pipeline.config import load_config, to_python
+    from pipeline.models.policies import bc_mlp
+    from pipeline.models.predictive import ModelSpec, policy_for
+
+    torch.manual_seed(5)
+    encoder = CMVAE(10, "light", "unconstrained").eval()
+    head = bc_mlp(10, [32, 16], 4).eval()
+    norm = RangeNormaliser([-1, -3, -3, -1], [7, 3, 3, 1])
+    test_time = {**to_python(load_config(["scale=smoke"]).policy), "bc_latent": bc_latent}
+    policy = policy_for(encoder, head, ModelSpec("BC", "bc", 1, 1), norm, test_time)
+    pixels = torch.randint(0, 255, (3, 64, 64), dtype=torch.uint8)
+    first, second = policy(pixels)[0], policy(pixels)[0]
+    with torch.no_grad():
+        mu, _ = encoder.encode(pixels.unsqueeze(0).float() / 127.5 - 1.0)
+        on_mu = norm.denormalise(head(mu))[0]
+    if bc_latent == "mean":
+        torch.testing.assert_close(first, on_mu)
+        torch.testing.assert_close(second, on_mu)
+    else:
+        assert not torch.equal(first, second)

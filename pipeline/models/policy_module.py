@@ -25,6 +25,11 @@ def sample_latent(mu: torch.Tensor, logvar: torch.Tensor) -> torch.Tensor:
     return mu + torch.randn_like(mu) * (0.5 * logvar).exp()
 
 
+def training_latent(kind: str, bc_latent: str, mu: torch.Tensor, logvar: torch.Tensor):
+    """The z a head trains on: a fresh sample, or mu for a BC with `policy.bc_latent=mean`."""
+    return mu if kind == "bc" and bc_latent == "mean" else sample_latent(mu, logvar)
+
+
 class PolicyModule(L.LightningModule):
     """Batches are (mu, logvar, normalised command). kind: 'bc' (MSE) or 'ensemble' (NLL)."""
 
@@ -34,6 +39,7 @@ class PolicyModule(L.LightningModule):
             raise ValueError(f"unknown policy kind {kind!r}; accepted: {POLICY_KINDS}")
         self.save_hyperparameters(logger=False)  # in the checkpoint; the run has the config
         self.kind, self.lr, self.bootstrap = kind, policy["lr"], policy["bootstrap"]
+        self.bc_latent = policy["bc_latent"]
         self.net: nn.Module
         if kind == "bc":
             self.net = bc_mlp(latent_dim, policy["hidden"], outputs)
@@ -44,7 +50,7 @@ class PolicyModule(L.LightningModule):
 
     def training_step(self, batch, batch_idx: int) -> torch.Tensor:
         mu, logvar, target = batch
-        z = sample_latent(mu, logvar)
+        z = training_latent(self.kind, self.bc_latent, mu, logvar)
         if self.kind == "bc":
             loss = F.mse_loss(self.net(z), target)
         else:
@@ -59,7 +65,7 @@ class PolicyModule(L.LightningModule):
 
     def validation_step(self, batch, batch_idx: int) -> None:
         mu, logvar, target = batch
-        z = sample_latent(mu, logvar)
+        z = training_latent(self.kind, self.bc_latent, mu, logvar)
         if self.kind == "bc":
             self.log(
                 "bc_val_mse", F.mse_loss(self.net(z), target), on_epoch=True, batch_size=len(z)

@@ -25,7 +25,7 @@ from pipeline.models import plots, registry, training
 from pipeline.models.cmvae import CMVAE
 from pipeline.models.inputs import inputs_tag, policy_inputs
 from pipeline.models.mixture import mixture_moments
-from pipeline.models.policy_module import PolicyModule, sample_latent
+from pipeline.models.policy_module import PolicyModule, training_latent
 from pipeline.models.store import (
     POLICY_WEIGHTS,
     cmvae_from_payload,
@@ -219,7 +219,7 @@ def log_prediction_plot(
 ) -> None:
     """Predicted against expert commands on held-out frames, with the predicted std (ensemble)."""
     take = torch.arange(min(len(mu), 600))
-    z = sample_latent(mu[take], logvar[take])
+    z = training_latent(kind, module.bc_latent, mu[take], logvar[take])
     expert = norm.denormalise(target[take]).numpy()
     if kind == "bc":
         pred, std = norm.denormalise(module.net(z)).numpy(), None
@@ -247,6 +247,9 @@ def flying_settings(cfg: DictConfig, kind: str) -> dict:
         "name": "BCE" if ensemble else "BC",
         "samples": cfg.eval.samples if ensemble else 1,
         "members": cfg.eval.members if ensemble else 1,
-        **{key: to_python(cfg.policy[key]) for key in ("propagation", "action", "unscented")},
+        **{
+            key: to_python(cfg.policy[key])
+            for key in ("bc_latent", "propagation", "action", "unscented")
+        },
         "seed": cfg.policy.seed,
     }

@@ -214,17 +214,19 @@ def policy_for(
 ) -> PredictivePolicy:
     """The policy of a named model under the test-time settings (`policy` in conf/).
 
-    `propagation` overrides policy.propagation; the BC baseline always takes z from one
-    sample and acts on its output.
+    `propagation` overrides policy.propagation; the BC baseline takes z from one sample, or
+    z = mu with `policy.bc_latent=mean` (as it trained), and acts on its output.
     """
     ensemble = spec.head == "ensemble"
+    # Registered policies logged before policy.bc_latent existed fly their BC on one sample.
+    bc_propagation = "mean" if test_time.get("bc_latent", "sample") == "mean" else "mc"
     return PredictivePolicy(
         encoder,
         head,
         spec.samples,
         spec.members,
         commands,
-        propagation=(propagation or test_time["propagation"]) if ensemble else "mc",
+        propagation=(propagation or test_time["propagation"]) if ensemble else bc_propagation,
         action=test_time["action"] if ensemble else "mean",
         unscented=tuple(test_time["unscented"][k] for k in ("alpha", "beta", "kappa")),
         inputs=spec.inputs,
