@@ -6,7 +6,7 @@ beta: 0.05               # KL weight; the KL is averaged over latent dims, the i
 gate_weight: 1.0
 decode_attitude: false   # beyond the paper: the gate head also estimates the camera's roll and
                          # pitch (weight gate_weight), so that z carries the tilt the expert's
-                         # level-frame commands depend on (README, "The missing input")
+                         # level-frame commands depend on (README, "The attitude inside z")
 lr: 0.001
 batch_size: 64
 epochs: 12
