@@ -171,9 +171,12 @@ def init_worker(
         seeds = sorted({index for *_, index in heads})
         for name, spec in specs.items():
             for index in seeds:
-                net = nets[(spec.head, spec.inputs, index)]
+                key = (spec.head, spec.inputs, index)
+                # A BC flies on the latent it trained on, whatever this run's policy.bc_latent.
+                trained = {k: v for k, v in heads[key]["policy"].items() if k == "bc_latent"}
+                test_time = {**plain["policy"], **trained}
                 policy = policy_for(
-                    encoder, net, spec, norm, plain["policy"], gate_ranges=gate_ranges
+                    encoder, nets[key], spec, norm, test_time, gate_ranges=gate_ranges
                 )
                 policies[(name, index)] = (policy, as_tensordict_policy(policy))
     _WORKER["policies"] = policies

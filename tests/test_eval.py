@@ -150,3 +150,41 @@ def test_policies_fly_only_with_the_cm_vae_whose_latent_they_were_trained_on(smo
             store.load_policy_payload(cfg, "bc", LATENT, bc_run, vae_run_id=other)
         with pytest.raises(StageInputError, match="no finished train-ensemble run"):
             store.load_policy_payload(cfg, "bc", LATENT, vae_run_id=other)
+
+
+@pytest.mark.parametrize(
+    ("trained", "flown"),
+    [({"bc_latent": "mean"}, "mean"), ({"bc_latent": "sample"}, "mc"), ({}, "mc")],
+)
+def test_a_bc_flies_on_the_latent_it_trained_on_whatever_the_run_says(trained, flown):
+    """The trained payload's policy.bc_latent decides; a payload from before the option existed
+    flies on one sample. The run's own config says the opposite of the first case."""
+    import torch
+
+    from pipeline.config import as_dict, to_python
+    from pipeline.models.cmvae import CMVAE
+    from pipeline.models.policies import bc_mlp
+
+    cfg = load_config(["scale=smoke", "eval.models=[BC]"])
+    plain = as_dict(cfg)
+    policy = {**to_python(cfg.policy), "hidden": [8]}
+    del policy["bc_latent"]
+    vae = to_python(cfg.vae)
+    encoder = {
+        "vae": vae,
+        "state_dict": CMVAE(vae["latent_dim"], "light", "unconstrained").state_dict(),
+    }
+    head = {
+        "kind": "bc",
+        "policy": {**policy, **trained},
+        "latent_dim": vae["latent_dim"],
+        "commands_range": {"low": [-1, -3, -3, -1], "high": [7, 3, 3, 1]},
+        "state_dict": bc_mlp(vae["latent_dim"], [8], 4).state_dict(),
+    }
+    torch.manual_seed(0)
+    closed_loop.init_worker(plain, encoder, {("bc", LATENT, 0): head}, closed_loop.model_specs(cfg))
+    try:
+        assert closed_loop._WORKER["policies"][("BC", 0)][0].propagation == flown
+    finally:
+        closed_loop._WORKER["env"].close()
+        closed_loop._WORKER.clear()

@@ -15,8 +15,9 @@ from torch import nn
 from torch.nn import functional as F
 
 from pipeline.choices import Decoder, GateHead, values
+from pipeline.sim.geometry import GATE_POSE_FIELDS
 
-GATE_OUTPUTS = 4  # r, theta, psi, phi (pipeline.sim.geometry.GATE_POSE_FIELDS)
+GATE_OUTPUTS = len(GATE_POSE_FIELDS)  # r, theta, psi, phi
 ATTITUDE_OUTPUTS = 2  # roll, pitch
 
 
