@@ -20,6 +20,7 @@ from sklearn.ensemble import HistGradientBoostingRegressor
 
 from pipeline import tracking
 from pipeline.config import load_config
+from pipeline.data import schema
 from pipeline.data.dataset import images_to_tensor
 from pipeline.models import store
 
@@ -46,13 +47,12 @@ def main(path: str, runs: list[str]) -> None:
     half = (np.array(commands.high) - np.array(commands.low)) / 2
     with h5py.File(path) as file:
         pose, labels = file["gate_pose"][:].astype(np.float64), file["commands"][:]
-        episodes, state = file["episode"][:], file["state"][:]
+        episodes, attitude = file["episode"][:], schema.read_column(file, "attitude")
         images = file["images"][:] if runs else None
     rng = np.random.default_rng(0)
     unique = np.unique(episodes)
     held_out = np.isin(episodes, rng.choice(unique, len(unique) // 10, replace=False))
     target = labels / half
-    attitude = state[:, 3:5]
     print(
         f"{len(pose)} frames, {held_out.sum()} held out; label variance:",
         np.round(target[held_out].var(0), 4),

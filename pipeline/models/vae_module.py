@@ -92,7 +92,7 @@ class CMVAEModule(L.LightningModule):
         metrics.update({f"val_gate_mae_{name}": value for name, value in errors.items()})
         if attitude is not None:
             metrics["val_attitude_mse"] = losses["attitude_mse"]
-            tilt = attitude_mae(self.model.attitude(mu), physical_attitude(attitude))
+            tilt = attitude_mae(self.model.attitude(mu), batch[2])  # the batch's radians
             metrics.update({f"val_attitude_mae_{name}": value for name, value in tilt.items()})
         self.log_dict(metrics, prog_bar=False, on_step=False, on_epoch=True, batch_size=len(x))
 
