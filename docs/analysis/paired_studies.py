@@ -26,9 +26,14 @@ from pipeline.config import load_config
 def flights(run_id: str, model: str) -> dict[str, dict[tuple[int, int], list[dict]]]:
     """flights.csv rows of one model, by level name and (training seed, track) cell."""
     with tempfile.TemporaryDirectory() as tmp:
-        path = mlflow.artifacts.download_artifacts(
-            run_id=run_id, artifact_path="flights.csv", dst_path=tmp
-        )
+        try:
+            path = mlflow.artifacts.download_artifacts(
+                run_id=run_id, artifact_path="flights.csv", dst_path=tmp
+            )
+        except mlflow.exceptions.MlflowException as error:
+            raise SystemExit(
+                f"run {run_id}: no flights.csv ({error}); give a study run's id"
+            ) from None
         with Path(path).open() as file:
             rows = [r for r in csv.DictReader(file) if r["model"] == model]
     if not rows:
