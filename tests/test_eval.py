@@ -172,7 +172,9 @@ def test_a_bc_flies_on_the_latent_it_trained_on_whatever_the_run_says(trained, f
     vae = to_python(cfg.vae)
     encoder = {
         "vae": vae,
-        "state_dict": CMVAE(vae["latent_dim"], "light", "unconstrained").state_dict(),
+        "state_dict": CMVAE(
+            vae["latent_dim"], "light", "unconstrained", vae["decode_attitude"]
+        ).state_dict(),
     }
     head = {
         "kind": "bc",

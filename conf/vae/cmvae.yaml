@@ -2,9 +2,12 @@
 latent_dim: 10
 decoder: light           # light | reference (the reference decoder is ~3x slower to train on a CPU)
 gate_head: unconstrained # unconstrained | constrained
-beta: 0.05               # KL weight; the KL is averaged over latent dims, the image MSE over pixels
+beta: 0.005              # KL weight; the KL is averaged over latent dims, the image MSE over pixels.
+                         # 0.05 until 2026-12-16; at 0.005 q(z|x) is narrow enough that one sample
+                         # carries the gate and the tilt (README, "A tighter posterior");
+                         # vae.beta=0.05 vae.decode_attitude=false gives the earlier CM-VAE
 gate_weight: 1.0
-decode_attitude: false   # beyond the paper: the gate head also estimates the camera's roll and
+decode_attitude: true    # beyond the paper: the gate head also estimates the camera's roll and
                          # pitch (weight gate_weight), so that z carries the tilt the expert's
                          # level-frame commands depend on (README, "The attitude inside z")
 lr: 0.001
