@@ -335,15 +335,7 @@ def comparisons(
 
 def gate_cells(rows: Sequence[FlightResult]) -> np.ndarray:
     """Gates of one (model, level) as (training seeds, tracks) cells, trials averaged."""
-    seeds = 1 + max(r.job.seed for r in rows)
-    tracks = 1 + max(r.job.track for r in rows)
-    total, count = np.zeros((seeds, tracks)), np.zeros((seeds, tracks))
-    for r in rows:
-        total[r.job.seed, r.job.track] += r.flight.gates_passed
-        count[r.job.seed, r.job.track] += 1
-    if (count == 0).any():
-        raise ValueError("every (seed, track) cell needs at least one flight")
-    return total / count
+    return stats.cell_means((r.job.seed, r.job.track, r.flight.gates_passed) for r in rows)
 
 
 @dataclass(frozen=True)

@@ -15,6 +15,7 @@ independent observations and has no crossed two-way resampling.
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass
 
 import numpy as np
@@ -36,6 +37,23 @@ class PairedDifference:
     low: float
     high: float
     p_value: float  # two-sided sign-flip permutation test of "a and b are exchangeable"
+
+
+def cell_means(flights: Iterable[tuple[int, int, float]]) -> np.ndarray:
+    """(training seeds, tracks) cells from every flight's (seed index, track index, gates),
+    trials averaged; every cell needs at least one flight."""
+    rows = [(int(seed), int(track), float(gates)) for seed, track, gates in flights]
+    if not rows:
+        raise ValueError("no flights to reduce to cells")
+    seeds = 1 + max(seed for seed, _, _ in rows)
+    tracks = 1 + max(track for _, track, _ in rows)
+    total, count = np.zeros((seeds, tracks)), np.zeros((seeds, tracks))
+    for seed, track, gates in rows:
+        total[seed, track] += gates
+        count[seed, track] += 1
+    if (count == 0).any():
+        raise ValueError("every (seed, track) cell needs at least one flight")
+    return total / count
 
 
 def _cells(values: np.ndarray) -> np.ndarray:

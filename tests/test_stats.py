@@ -71,3 +71,12 @@ def test_sign_flip_p_matches_exact_enumeration():
 def test_mismatched_cells_are_an_error():
     with pytest.raises(ValueError, match="one shape"):
         stats.paired_difference(np.zeros((2, 3)), np.zeros((2, 4)))
+
+
+def test_cell_means_average_the_trials_of_each_seed_and_track():
+    flights = [(0, 0, 32), (0, 0, 30), (0, 1, 5), (1, 0, 7), (1, 1, 9), (1, 1, 11)]
+    np.testing.assert_array_equal(stats.cell_means(flights), [[31.0, 5.0], [7.0, 10.0]])
+    with pytest.raises(ValueError, match="every \\(seed, track\\) cell needs at least one flight"):
+        stats.cell_means([(0, 0, 32), (1, 1, 32)])
+    with pytest.raises(ValueError, match="no flights"):
+        stats.cell_means([])

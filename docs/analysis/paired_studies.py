@@ -23,8 +23,8 @@ from pipeline import stats, tracking
 from pipeline.config import load_config
 
 
-def flights(run_id: str, model: str) -> dict[str, dict[tuple[int, int], list[dict]]]:
-    """flights.csv rows of one model, by level name and (training seed, track) cell."""
+def flights(run_id: str, model: str) -> dict[str, list[dict]]:
+    """flights.csv rows of one model, by level name."""
     with tempfile.TemporaryDirectory() as tmp:
         try:
             path = mlflow.artifacts.download_artifacts(
@@ -38,26 +38,17 @@ def flights(run_id: str, model: str) -> dict[str, dict[tuple[int, int], list[dic
             rows = [r for r in csv.DictReader(file) if r["model"] == model]
     if not rows:
         raise SystemExit(f"run {run_id} flew no model {model!r}; check the study's eval.models")
-    cells: dict[str, dict[tuple[int, int], list[dict]]] = defaultdict(lambda: defaultdict(list))
+    levels: dict[str, list[dict]] = defaultdict(list)
     for r in rows:
-        level = f"({float(r['radius_noise']):g},{float(r['height_noise']):g})"
-        cells[level][(int(r["seed"]), int(r["track"]))].append(r)
-    return cells
+        levels[f"({float(r['radius_noise']):g},{float(r['height_noise']):g})"].append(r)
+    return levels
 
 
-def cell_means(cells: dict[tuple[int, int], list[dict]]) -> tuple[np.ndarray, list]:
-    """(seeds, tracks) array of mean gates, and the flights' seeds in the same order."""
-    seeds = sorted({s for s, _ in cells})
-    tracks = sorted({t for _, t in cells})
-    means = np.array(
-        [[np.mean([int(r["gates_passed"]) for r in cells[(s, t)]]) for t in tracks] for s in seeds]
-    )
-    keys = [
-        sorted((r["trial"], r["track_seed"], r["episode_seed"]) for r in cells[(s, t)])
-        for s in seeds
-        for t in tracks
-    ]
-    return means, keys
+def cells_and_flights(rows: list[dict]) -> tuple[np.ndarray, list[tuple[str, ...]]]:
+    """The study's (seeds, tracks) cells of mean gates, and which flights made them."""
+    cells = stats.cell_means((r["seed"], r["track"], r["gates_passed"]) for r in rows)
+    keys = ("seed", "track", "trial", "track_seed", "episode_seed")
+    return cells, sorted(tuple(r[k] for k in keys) for r in rows)
 
 
 def main(run_a: str, model_a: str, run_b: str, model_b: str) -> None:
@@ -65,7 +56,10 @@ def main(run_a: str, model_a: str, run_b: str, model_b: str) -> None:
     a, b = flights(run_a, model_a), flights(run_b, model_b)
     print(f"{model_a} ({run_a[:8]}) - {model_b} ({run_b[:8]}), gates of 32, paired cells")
     for level in sorted(set(a) & set(b)):
-        (cells_a, keys_a), (cells_b, keys_b) = cell_means(a[level]), cell_means(b[level])
+        (cells_a, keys_a), (cells_b, keys_b) = (
+            cells_and_flights(a[level]),
+            cells_and_flights(b[level]),
+        )
         if keys_a != keys_b:
             raise SystemExit(
                 f"{level}: the two runs flew different tracks or seeds; pair studies with the "
