@@ -85,11 +85,14 @@ def raw_physics_rate(steps: int) -> float:
 
 
 def unbound_physics_rate(steps: int) -> float:
-    """raw_physics_rate with pybullet_utils' per-call lookup, the variant that
-    pipeline.sim.world.bind_pybullet_calls removes (rebound afterwards)."""
+    """raw_physics_rate with pybullet_utils' per-call lookup of functions and constants, the
+    variant that pipeline.sim.world.bind_pybullet_calls removes (rebound afterwards)."""
     av = units._WORKER["world"].aviary
     for name, value in list(vars(av).items()):
-        if isinstance(value, functools.partial) and value.func is getattr(pybullet, name, None):
+        module_value = getattr(pybullet, name, None)
+        if (isinstance(value, functools.partial) and value.func is module_value) or (
+            isinstance(value, int) and value == module_value
+        ):
             delattr(av, name)
     try:
         return raw_physics_rate(steps)

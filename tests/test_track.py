@@ -44,6 +44,14 @@ def test_start_lines_up_with_first_gate():
     assert local[0] < -1.0 and abs(local[1]) < 1e-9 and abs(local[2]) < 1e-9
 
 
+def test_distance_to_every_plane_matches_each_gates_local_frame():
+    track = make_track(8, 8.0, 2.0, 1.5, 2.5, seed=3)
+    rng = np.random.default_rng(0)
+    for point in rng.uniform(-12.0, 12.0, (20, 3)):
+        expected = [gate.local(point)[0] for gate in track.gates]
+        np.testing.assert_allclose(track.along(point), expected, atol=1e-12)
+
+
 @pytest.mark.parametrize(
     "kwargs,match",
     [

@@ -38,12 +38,14 @@ class GateJudge:
     def next_gate(self) -> Gate:
         return self.track.gate(self.passed)
 
-    def _crossing(self, gate: Gate, start: np.ndarray, end: np.ndarray) -> tuple[int, bool, bool]:
-        """(direction, inside opening, near gate) of a segment crossing the gate plane.
+    def _crossing(
+        self, gate: Gate, start: np.ndarray, end: np.ndarray, a_along: float, b_along: float
+    ) -> tuple[int, bool, bool]:
+        """(direction, inside opening, near gate) of a segment crossing the gate plane, given
+        the signed distances of its ends from that plane.
 
         direction is +1 (forwards), -1 (backwards) or 0 (no crossing).
         """
-        a_along, b_along = gate.along(start), gate.along(end)  # most segments stop here
         if a_along < 0.0 <= b_along:
             direction = 1
         elif b_along < 0.0 <= a_along:
@@ -60,7 +62,10 @@ class GateJudge:
 
     def judge(self, start: np.ndarray, end: np.ndarray) -> Outcome | None:
         """Judge the straight flight segment start -> end; advances `passed` on a pass."""
-        direction, inside, near = self._crossing(self.next_gate, start, end)
+        gates = self.track.gates
+        a_along, b_along = self.track.along(start), self.track.along(end)
+        nxt = self.passed % len(gates)
+        direction, inside, near = self._crossing(gates[nxt], start, end, a_along[nxt], b_along[nxt])
         if direction == 1 and inside:
             self.passed += 1
             return Outcome.PASSED
@@ -68,10 +73,10 @@ class GateJudge:
             return Outcome.OUTSIDE
         if direction == -1 and inside:
             return Outcome.BACKWARDS
-        for gate in self.track.gates:
-            if gate is self.next_gate:
-                continue
-            direction, inside, _ = self._crossing(gate, start, end)
+        crossed = (a_along < 0.0) != (b_along < 0.0)  # most segments cross no plane
+        crossed[nxt] = False
+        for k in np.flatnonzero(crossed):
+            direction, inside, _ = self._crossing(gates[k], start, end, a_along[k], b_along[k])
             if direction != 0 and inside:
                 return Outcome.OUT_OF_ORDER
         return None

@@ -31,10 +31,6 @@ class Gate:
         """Horizontal in-plane axis, pointing left when flying through."""
         return _frozen(np.array([-math.sin(self.yaw), math.cos(self.yaw), 0.0]))
 
-    def along(self, point: np.ndarray) -> float:
-        """Signed distance of a world point from the gate plane, along the normal."""
-        return float((np.asarray(point) - self.centre) @ self.normal)
-
     def local(self, point: np.ndarray) -> np.ndarray:
         """(along normal, lateral, vertical) coordinates of a world point relative to the centre."""
         offset = np.asarray(point) - self.centre
@@ -53,6 +49,20 @@ class Track:
     def gate(self, index: int) -> Gate:
         """Gate by running index: index 9 on an 8-gate track is gate 1 of the second lap."""
         return self.gates[index % len(self.gates)]
+
+    # Stacked (and read-only) for the race rules, which place a segment against every gate's
+    # plane at every control step: one array operation instead of two per gate.
+    @cached_property
+    def centres(self) -> np.ndarray:
+        return _frozen(np.stack([g.centre for g in self.gates]))
+
+    @cached_property
+    def normals(self) -> np.ndarray:
+        return _frozen(np.stack([g.normal for g in self.gates]))
+
+    def along(self, point: np.ndarray) -> np.ndarray:
+        """Signed distance of a world point from every gate's plane, along its normal."""
+        return ((np.asarray(point) - self.centres) * self.normals).sum(axis=1)
 
 
 def validate_noise(radius_noise: float, height_noise: float) -> None:

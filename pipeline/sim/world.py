@@ -46,20 +46,25 @@ def controller_attributes(gains: Mapping[str, Mapping[str, Any]]) -> dict[str, n
 
 
 def bind_pybullet_calls(client: BulletClient) -> None:
-    """Bind every pybullet function to `client` once.
+    """Bind every pybullet function to `client` once, and copy pybullet's integer constants.
 
-    pybullet_utils' BulletClient (PyFlyt's Aviary is one) resolves each call through
-    `__getattr__`: a module lookup, `inspect.isbuiltin` and a new `functools.partial`, for the
-    ~225 pybullet calls PyFlyt and the camera make per policy step. An attribute in the
-    instance is found before `__getattr__` is tried, so binding the same partials once leaves
-    every call the same and skips that work (`make bench`: `pyflyt_bound_vs_unbound_calls`).
-    `disconnect` stays unbound: BulletClient marks the client closed when it is looked up.
+    pybullet_utils' BulletClient (PyFlyt's Aviary is one) resolves each attribute through
+    `__getattr__`: a module lookup, `inspect.isbuiltin` and, for a function, a new
+    `functools.partial`, for the ~225 pybullet calls PyFlyt and the camera make per policy step
+    and the ~80 constants (`LINK_FRAME` for every motor force) PyFlyt reads. An attribute in the
+    instance is found before `__getattr__` is tried, so binding the same partials and values
+    once leaves every call the same and skips that work (`make bench`:
+    `pyflyt_bound_vs_unbound_calls`). `disconnect` stays unbound: BulletClient marks the
+    client closed when it is looked up.
     """
     for name in dir(pybullet):
-        attribute = getattr(pybullet, name)
-        if name == "disconnect" or hasattr(type(client), name) or not inspect.isbuiltin(attribute):
+        if name == "disconnect" or name.startswith("_") or hasattr(type(client), name):
             continue
-        setattr(client, name, functools.partial(attribute, physicsClientId=client._client))
+        attribute = getattr(pybullet, name)
+        if inspect.isbuiltin(attribute):
+            setattr(client, name, functools.partial(attribute, physicsClientId=client._client))
+        elif isinstance(attribute, int):
+            setattr(client, name, attribute)
 
 
 @dataclass(frozen=True)
