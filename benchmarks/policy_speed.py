@@ -4,7 +4,11 @@ from __future__ import annotations
 
 import statistics
 import time
+from collections import defaultdict
+from collections.abc import Iterator
+from contextlib import contextmanager
 
+import numpy as np
 import torch
 from omegaconf import DictConfig
 from tensordict.nn import TensorDictModule
@@ -103,14 +107,61 @@ class PayAndFollowExpert(torch.nn.Module):
         return expert_action
 
 
+@contextmanager
+def recorded_setpoints(env: DroneRacingEnv) -> Iterator[list[np.ndarray]]:
+    """Every setpoint the world hands PyFlyt while inside, so its physics can be replayed."""
+    aviary, setpoints = env.world.aviary, []
+
+    def record(index: int, setpoint: np.ndarray) -> None:
+        setpoints.append(np.array(setpoint))
+        type(aviary).set_setpoint(aviary, index, setpoint)
+
+    aviary.set_setpoint = record
+    try:
+        yield setpoints
+    finally:
+        del aviary.set_setpoint
+
+
+def parts_alone_s(
+    env: DroneRacingEnv, policy: PredictivePolicy, td, setpoints, episode_seed: int
+) -> dict[str, float]:
+    """Seconds each part of a flown flight costs alone, on that flight's own work: PyFlyt
+    replaying its setpoints from the same start and motor noise (the same trajectory), the
+    camera rendering the states it rendered, the policy on the frames it saw."""
+    world, aviary = env.world, env.world.aviary
+    world.reset(env.track, env.laps, seed=episode_seed)
+    start = time.perf_counter()
+    for setpoint in setpoints:
+        aviary.set_setpoint(0, setpoint)
+        aviary.step()
+    physics = time.perf_counter() - start
+    end = td["next", "vehicle_state"][-1, :3].numpy()
+    if not np.allclose(world.state().position, end, atol=1e-3):
+        raise RuntimeError("the replayed setpoints did not fly the same trajectory")
+    states = torch.cat([td["vehicle_state"], td["next", "vehicle_state"][-1:]]).numpy()
+    start = time.perf_counter()
+    for state in states:
+        world.render_from(state[:3], state[3:6])
+    render = time.perf_counter() - start
+    start = time.perf_counter()
+    for frame in td["pixels"]:
+        policy(frame)
+    return {"physics": physics, "render": render, "policy": time.perf_counter() - start}
+
+
 def closed_loop_speed(
     plain: dict, world_rate: float, camera_fps: float, policy_s: float
 ) -> dict[str, float]:
     """Simulated seconds per wall second of a BCE-UI5 flight, against PyFlyt alone and against
-    the bound from its parts measured in the same run: physics (`world_rate`), one render
-    (`camera_fps`) and one policy call (`policy_s`) per policy step, nothing else."""
+    the bound from its parts: physics, rendering and policy calls measured alone on the same
+    flight's own work (`parts_alone_s`), so that the ratio is what the loop around them costs
+    (TorchRL's rollout, the race rules, the expert's label, state reads). Beside it the generic
+    bound from `world_rate`, `camera_fps` and `policy_s` (PyFlyt hovering, random views that
+    mostly miss the gates, a random image): an in-flight frame shows more gate and renders
+    slower than those views, so that bound is one no loop reaches."""
     hz = plain["sim"]["policy_hz"]
-    bound = 1.0 / (1.0 / world_rate + hz / camera_fps + hz * policy_s)
+    generic_bound = 1.0 / (1.0 / world_rate + hz / camera_fps + hz * policy_s)
     torch.set_num_threads(1)
     env = DroneRacingEnv(plain, laps=1)
     norm = RangeNormaliser.from_cfg(plain["normalisation"]["commands"])
@@ -121,18 +172,30 @@ def closed_loop_speed(
         PayAndFollowExpert(policy), in_keys=["pixels", "expert_action"], out_keys=["action"]
     )
     fly(env, module, 0, 0)  # first calls (numba, torch) outside the timing
-    rates = []
-    for seed in range(1, 4):
-        start = time.perf_counter()
-        flight = fly(env, module, seed, seed)
-        rates.append(flight.sim_time_s / (time.perf_counter() - start))
+    rates, ratios, steps_ms = [], [], defaultdict(list)
+    with torch.no_grad():
+        for seed in range(1, 4):
+            with recorded_setpoints(env) as setpoints:  # an untimed flight, the same as the next
+                _, td = fly(env, module, seed, seed, return_rollout=True)
+            start = time.perf_counter()
+            flight = fly(env, module, seed, seed)
+            wall = time.perf_counter() - start
+            parts = parts_alone_s(env, policy, td, setpoints, seed)
+            rates.append(flight.sim_time_s / wall)
+            ratios.append(sum(parts.values()) / wall)
+            steps = len(td)
+            steps_ms["closed_loop"].append(1e3 * wall / steps)
+            for name, seconds in parts.items():
+                steps_ms[name].append(1e3 * seconds / steps)
     env.close()
     rate = statistics.median(rates)
     return {
         "closed_loop_sim_s_per_wall_s": rate,
         "closed_loop_vs_pyflyt": rate / world_rate,
-        "closed_loop_parts_bound_sim_s_per_wall_s": bound,
-        "closed_loop_vs_parts_bound": rate / bound,
+        "closed_loop_vs_parts_bound": statistics.median(ratios),
+        **{f"{name}_ms_per_step": statistics.median(v) for name, v in steps_ms.items()},
+        "closed_loop_generic_parts_bound_sim_s_per_wall_s": generic_bound,
+        "closed_loop_vs_generic_parts_bound": rate / generic_bound,
     }
 
 

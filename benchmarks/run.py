@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import json
 import tempfile
+import time
+from collections.abc import Callable
 from pathlib import Path
 
 import mlflow
@@ -53,30 +55,40 @@ def goal_row(name: str, value: float) -> dict[str, str]:
 
 
 def main(overrides: list[str]) -> dict[str, float]:
-    """Run the benchmarks and log them."""
+    """Run the benchmarks and log them, with each one's wall time (`wall_s_<name>`)."""
     cfg = load_config(overrides)
     plain = as_dict(cfg)
+    results: dict[str, float] = {}
+
+    def timed(name: str, run: Callable[[], dict[str, float]]) -> None:
+        start = time.perf_counter()
+        results.update(run())
+        results[f"wall_s_{name}"] = time.perf_counter() - start
+        print(f"bench: {name} done in {results[f'wall_s_{name}']:.0f} s", flush=True)
+
     with tracking.stage_run(cfg, "bench"):
-        results = response.run(plain)
-        results.update(collect_speed.run(plain))
-        results.update(dataset_speed.run())
-        results.update(
-            training_speed.vae(
+        timed("response", lambda: response.run(plain))
+        timed("collect", lambda: collect_speed.run(plain))
+        timed("dataset", dataset_speed.run)
+        timed(
+            "vae_training",
+            lambda: training_speed.vae(
                 OmegaConf.to_container(cfg.vae), OmegaConf.to_container(cfg.normalisation.gate_pose)
-            )
+            ),
         )
-        results.update(training_speed.ensemble())
-        results.update(policy_speed.latency(plain))
-        results.update(
-            policy_speed.closed_loop_speed(
+        timed("ensemble_training", training_speed.ensemble)
+        timed("policy_latency", lambda: policy_speed.latency(plain))
+        timed(
+            "closed_loop",
+            lambda: policy_speed.closed_loop_speed(
                 plain,
                 results["pyflyt_sim_s_per_wall_s"],
                 results["raw_camera_fps"],
                 1e-6 * results["latency_bce_ui5_us"],
-            )
+            ),
         )
-        results.update(policy_speed.gates_per_policy_ms(cfg))
-        results.update(executor_speed.run(plain))
+        timed("trained_policy", lambda: policy_speed.gates_per_policy_ms(cfg))
+        timed("executor", lambda: executor_speed.run(plain))
         mlflow.log_metrics(results)
         mlflow.log_dict(results, "bench.json")
         rows = [goal_row(name, value) for name, value in results.items()]
