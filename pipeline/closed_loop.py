@@ -614,10 +614,15 @@ def evaluate(
         start = time.perf_counter()
         results = []
         flights = run_jobs(plain, jobs, cfg.eval.workers, encoder_payload, heads, specs)
+        # A bar on a terminal; in a log (no TTY: make study > log) a line per tenth instead.
+        tenth = max(1, len(jobs) // 10)
         with tqdm(flights, total=len(jobs), unit="flight", desc=stage, disable=None) as bar:
             for result in bar:
                 results.append(result)
                 bar.set_postfix_str(f"{result.job.model} {result.flight.gates_passed}")
+                if bar.disable and (len(results) % tenth == 0 or len(results) == len(jobs)):
+                    elapsed = f"{time.perf_counter() - start:.0f} s"
+                    print(f"{stage}: {len(results)}/{len(jobs)} flights, {elapsed}", flush=True)
         seconds = time.perf_counter() - start
         mlflow.log_metrics({f"{stage}_seconds": seconds, "flights_per_s": len(jobs) / seconds})
         summary = summarise(results, cfg.eval.failure_window_s)

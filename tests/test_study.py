@@ -1,6 +1,9 @@
 """`make study` at smoke scale: several policy seeds, paired comparisons, flights table."""
 
 import csv
+import importlib.util
+import re
+from pathlib import Path
 
 import mlflow
 import pytest
@@ -72,6 +75,31 @@ def test_study_tables_parse_with_numeric_columns(smoke_study):
     assert comparisons[0] == ["comparison", "level", "mean", "ci_low", "ci_high", "p_value"]
     assert {r[0] for r in comparisons[1:]} == {"BCE-UI1 - BC"}
     assert all(0.0 < float(r[5]) <= 1.0 for r in comparisons[1:])
+
+
+def test_paired_studies_script_gives_the_studys_own_comparison(smoke_study, capsys):
+    """docs/analysis/paired_studies.py pairs flights.csv rows of two runs; on one run with
+    itself it must give that study's comparisons.csv (same cells, bootstrap and p-value)."""
+    path = Path(__file__).parents[1] / "docs" / "analysis" / "paired_studies.py"
+    spec = importlib.util.spec_from_file_location("paired_studies", path)
+    assert spec is not None and spec.loader is not None
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    run_id = smoke_study["result"].run_id
+    with tracking_uri(smoke_study["uri"]):
+        script.main(run_id, "BCE-UI1", run_id, "BC")
+        expected = {r[1]: r for r in read_csv(run_id, "comparisons.csv")[1:]}
+    printed = re.findall(
+        r"^(\(\S+\)): \S+ - \S+ = (\S+) \[(\S+), (\S+)\], p (\S+)",
+        capsys.readouterr().out,
+        re.MULTILINE,
+    )
+    assert {level for level, *_ in printed} == set(expected) == {"(0,0)", "(1.5,2.5)"}
+    for level, *values in printed:
+        mean, low, high, p = map(float, values)
+        row = [float(v) for v in expected[level][2:]]
+        assert [mean, low, high] == pytest.approx(row[:3], abs=0.006)
+        assert p == pytest.approx(row[3], abs=1e-4)
 
 
 @pytest.mark.parametrize(
