@@ -1,21 +1,29 @@
 """executor=ray (a local instance of 2 CPUs) against the local process pool, in the same run.
 
-- flights per wall second: the same expert flights (one lap, nominal and noisy tracks) through
-  `closed_loop.run_jobs` with two workers each, worker start-up included and Ray's instance
-  started beforehand (a stage on a cluster joins a running one); goal >= 0.9x. Beside it the
-  time to the first flight (workers started, worlds built) and the rate after it;
+Each executor configuration starts one pool (its workers spawned and their worlds built), is
+warmed up with two flights per worker, and then flies the same batch of expert flights (one
+lap, nominal and noisy tracks) through the pool `closed_loop.run_jobs` uses. The pools of a
+comparison stay open side by side and take turns, batch after batch, so each ratio is a median
+of ratios of neighbouring batches: this machine's speed drifts by a third within minutes,
+and timing the variants one after another swung the scaling figure between 1.4 and 2.4 for the
+same code.
+
 - the study's scaling: the local pool's two workers against one (flights inline in this
-  process, as a stage with `workers=1` flies them) after the first flight, goal >= 1.7x (a
-  study flies for an hour; spawning and building the workers' worlds, about 10 s, is reported
-  apart, and with it included for these 12 flights);
+  process, as a stage with `workers=1` flies them), started pools, goal >= 1.7x. A study flies
+  for an hour, so its throughput is the started pool's; the start-up (time to the first
+  warm-up flight, 10-20 s) is reported apart. Measured before Ray is started, as a user of
+  `executor=local` runs;
+- Ray against the local pool, two workers each: with worker start-up (start-up plus one batch;
+  Ray's instance started beforehand, as a stage on a cluster joins a running one), goal >= 0.9x,
+  and started pools;
 - per-unit overhead in ms: a unit that does nothing, through each executor's `imap`.
-Medians over repeats.
 """
 
 from __future__ import annotations
 
 import statistics
 import time
+from contextlib import ExitStack
 from typing import Any
 
 from benchmarks.timing import median_seconds
@@ -39,14 +47,35 @@ def run(plain: dict[str, Any], flights: int = 12, units: int = 400, repeats: int
     settings = {kind: {**one_lap, "executor": kind} for kind in ("local", "ray")}
     levels = [[0.0, 0.0], [1.0, 2.0]]
     jobs = closed_loop.make_jobs(["expert"], levels, flights // len(levels), 1, seed=7)
+    warmup = closed_loop.make_jobs(["expert"], levels, WORKERS, 1, seed=8)
+    pools: dict[str, Any] = {}
+    first: dict[str, float] = {}  # seconds to a fresh pool's first flight
+    started: dict[str, float] = {}  # seconds to the end of its warm-up
 
-    def fly(kind: str, workers: int = WORKERS) -> tuple[float, float]:
-        """(seconds to the first flight: workers started and worlds built, seconds in all)."""
-        start, first, done = time.perf_counter(), 0.0, 0
-        for _ in closed_loop.run_jobs(settings[kind], jobs, workers, None, {}, {}):
-            first, done = first or time.perf_counter() - start, done + 1
-        assert done == len(jobs)
-        return first, time.perf_counter() - start
+    def start(stack: ExitStack, name: str, kind: str, workers: int) -> None:
+        begin = time.perf_counter()
+        pools[name] = stack.enter_context(
+            executor.worker_pool(
+                settings[kind], workers, closed_loop.init_worker, (settings[kind], None, {}, {})
+            )
+        )
+        for _ in pools[name].imap(closed_loop.run_job, warmup):
+            first[name] = first.get(name) or time.perf_counter() - begin
+        started[name] = time.perf_counter() - begin
+
+    def batch_s(name: str) -> float:
+        begin = time.perf_counter()
+        assert sum(1 for _ in pools[name].imap(closed_loop.run_job, jobs)) == len(jobs)
+        return time.perf_counter() - begin
+
+    def take_turns(a: str, b: str) -> tuple[dict[str, float], float]:
+        """Median batch seconds of pools a and b, and the median of b's time over a's."""
+        times: dict[str, list[float]] = {a: [], b: []}
+        for _ in range(repeats):
+            for name in (a, b):
+                times[name].append(batch_s(name))
+        ratios = [tb / ta for ta, tb in zip(times[a], times[b])]
+        return {k: statistics.median(v) for k, v in times.items()}, statistics.median(ratios)
 
     def per_unit(kind: str) -> float:
         """Seconds per unit of a started pool (start-up excluded)."""
@@ -57,31 +86,34 @@ def run(plain: dict[str, Any], flights: int = 12, units: int = 400, repeats: int
 
             return median_seconds(feed, repeats, warmup=1) / units
 
-    start = time.perf_counter()
-    ray.init(num_cpus=WORKERS, include_dashboard=False, log_to_driver=False)
-    ray_init_s = time.perf_counter() - start
-    try:
-        runs = {kind: [fly(kind) for _ in range(repeats)] for kind in settings}
-        runs["one_worker"] = [fly("local", workers=1) for _ in range(repeats)]
-        overhead = {kind: per_unit(kind) for kind in settings}
-    finally:
-        ray.shutdown()
-    total = {kind: statistics.median(t for _, t in r) for kind, r in runs.items()}
-    first = {kind: statistics.median(f for f, _ in r) for kind, r in runs.items()}
-    steady = {
-        kind: statistics.median((t - f) / (len(jobs) - 1) for f, t in r) for kind, r in runs.items()
+    overhead = {"local": per_unit("local")}
+    with ExitStack() as stack:
+        start(stack, "local", "local", WORKERS)
+        start(stack, "one_worker", "local", 1)
+        scaling_s, two_vs_one = take_turns("local", "one_worker")
+        begin = time.perf_counter()
+        ray.init(num_cpus=WORKERS, include_dashboard=False, log_to_driver=False)
+        ray_init_s = time.perf_counter() - begin
+        try:
+            start(stack, "ray", "ray", WORKERS)
+            ray_s, ray_vs_local = take_turns("ray", "local")
+            stack.close()
+            overhead["ray"] = per_unit("ray")
+        finally:
+            ray.shutdown()
+    with_start = {  # seconds of a fresh pool: its start-up and warm-up, then one batch
+        name: started[name] + batch for name, batch in ray_s.items()
     }
     return {
-        "flights_per_s_local": len(jobs) / total["local"],
-        "flights_per_s_ray": len(jobs) / total["ray"],
-        "flights_ray_vs_local": total["local"] / total["ray"],
-        "flights_per_s_one_worker": len(jobs) / total["one_worker"],
-        "flights_two_vs_one_workers_with_start": total["one_worker"] / total["local"],
-        "flights_two_vs_one_workers": steady["one_worker"] / steady["local"],
-        "first_flight_s_one_worker": first["one_worker"],
-        "flights_ray_vs_local_after_first": steady["local"] / steady["ray"],
+        "flights_per_s_local": len(jobs) / scaling_s["local"],
+        "flights_per_s_one_worker": len(jobs) / scaling_s["one_worker"],
+        "flights_per_s_ray": len(jobs) / ray_s["ray"],
+        "flights_two_vs_one_workers": two_vs_one,
+        "flights_ray_vs_local": with_start["local"] / with_start["ray"],
+        "flights_ray_vs_local_started": ray_vs_local,
         "first_flight_s_local": first["local"],
         "first_flight_s_ray": first["ray"],
+        "first_flight_s_one_worker": first["one_worker"],
         "unit_overhead_ms_local": 1e3 * overhead["local"],
         "unit_overhead_ms_ray": 1e3 * overhead["ray"],
         "ray_init_s": ray_init_s,
