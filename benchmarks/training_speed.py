@@ -21,7 +21,10 @@ def _batches(steps: int, batch: int) -> DataLoader:
     g = torch.Generator().manual_seed(0)
     images = torch.randint(0, 255, (steps * batch, 64, 64, 3), dtype=torch.uint8, generator=g)
     gates = torch.rand(steps * batch, 4, generator=g) * torch.tensor([10.0, 1.0, 1.0, 1.0])
-    return DataLoader(TensorDataset(images, gates), batch_size=batch, shuffle=True, drop_last=True)
+    roll_pitch = (torch.rand(steps * batch, 2, generator=g) - 0.5) * 0.6  # rad, the attitude target
+    return DataLoader(
+        TensorDataset(images, gates, roll_pitch), batch_size=batch, shuffle=True, drop_last=True
+    )
 
 
 def plain_loop(module: CMVAEModule, loader: DataLoader, bf16: bool) -> tuple[float, float]:

@@ -65,6 +65,10 @@ class CMVAEModule(L.LightningModule):
         x = images_to_tensor(images)
         if self.channels_last:
             x = x.contiguous(memory_format=torch.channels_last)
+        if self.model.decode_attitude and not attitude:
+            raise ValueError(
+                "vae.decode_attitude=true needs batches of (images, gate pose, roll and pitch)"
+            )
         target = normalised_attitude(attitude[0]) if self.model.decode_attitude else None
         return x, self.gate_norm.normalise(gate.float()), target
 
