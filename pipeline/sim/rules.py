@@ -64,7 +64,7 @@ class GateJudge:
         """Judge the straight flight segment start -> end; advances `passed` on a pass."""
         gates = self.track.gates
         a_along, b_along = self.track.along(start), self.track.along(end)
-        nxt = self.passed % len(gates)
+        nxt = self.track.gate_index(self.passed)
         direction, inside, near = self._crossing(gates[nxt], start, end, a_along[nxt], b_along[nxt])
         if direction == 1 and inside:
             self.passed += 1

@@ -46,9 +46,13 @@ class Track:
     height_noise: float
     seed: int
 
-    def gate(self, index: int) -> Gate:
-        """Gate by running index: index 9 on an 8-gate track is gate 1 of the second lap."""
-        return self.gates[index % len(self.gates)]
+    def gate_index(self, running: int) -> int:
+        """Index into `gates` of a running gate count: 9 on an 8-gate track is gate 1 (lap 2)."""
+        return running % len(self.gates)
+
+    def gate(self, running: int) -> Gate:
+        """Gate by running index (`gate_index`)."""
+        return self.gates[self.gate_index(running)]
 
     # Stacked (and read-only) for the race rules, which place a segment against every gate's
     # plane at every control step: one array operation instead of two per gate.
