@@ -12,6 +12,7 @@ import torch
 from torch.utils.data import DataLoader, TensorDataset
 
 from benchmarks.timing import median_ms
+from pipeline.models import training
 from pipeline.models.cmvae import CMVAE
 from pipeline.models.policies import PolicyEnsemble, bc_mlp, gaussian_nll
 from pipeline.models.vae_module import CMVAEModule
@@ -68,27 +69,41 @@ def lightning_fit(module: CMVAEModule, loader: DataLoader, bf16: bool) -> float:
 
 
 def vae(vae_cfg: dict, gate_ranges: dict, repeats: int = 3) -> dict[str, float]:
+    """Images per second of the two decoders in fp32 and in bf16 with channels-last, and of the
+    configured CM-VAE as `make train-vae` resolves it here (`vae.precision=auto`: bf16 only on
+    hardware with bf16). On a CPU without bf16 its emulation runs ~10x slower, so there the
+    reference decoder is not timed in bf16 (its ~8 minutes would only repeat what the light
+    decoder's bf16 row already shows)."""
     out: dict[str, float] = {}
     L.seed_everything(0)
-    for decoder, steps in (("light", 40), ("reference", 12)):
-        for bf16 in (False, True):
-            cfg = {**vae_cfg, "decoder": decoder, "channels_last": bf16}
-            loader = _batches(steps, 64)
-            module = CMVAEModule(cfg, gate_ranges)
-            if bf16:
-                module = module.to(memory_format=torch.channels_last)
-            plain_loop(module, _batches(3, 64), bf16)  # warm-up
-            plain = [plain_loop(module, loader, bf16) for _ in range(repeats)]
-            light = [lightning_fit(module, loader, bf16) for _ in range(repeats)]
-            tag = f"vae_{decoder}_{'bf16_cl' if bf16 else 'fp32'}"
-            out[f"{tag}_plain_img_per_s"] = statistics.median(p[0] for p in plain)
-            out[f"{tag}_lightning_img_per_s"] = statistics.median(light)
-            out[f"{tag}_lightning_overhead"] = (
-                1 - out[f"{tag}_lightning_img_per_s"] / out[f"{tag}_plain_img_per_s"]
-            )
-            out[f"{tag}_data_wait_fraction"] = statistics.median(p[1] for p in plain)
+    bf16_hardware = training.auto_precision("auto") == "bf16-mixed"
+    resolved = training.auto_precision(vae_cfg["precision"]) == "bf16-mixed"
+    variants = {  # tag: (decoder, bf16, channels-last, steps of 64 images)
+        "light_fp32": ("light", False, False, 40),
+        "light_bf16_cl": ("light", True, True, 40),
+        "reference_fp32": ("reference", False, False, 12),
+        **({"reference_bf16_cl": ("reference", True, True, 12)} if bf16_hardware else {}),
+        "default": (vae_cfg["decoder"], resolved, vae_cfg["channels_last"], 40),
+    }
+    for name, (decoder, bf16, channels_last, steps) in variants.items():
+        cfg = {**vae_cfg, "decoder": decoder, "channels_last": channels_last}
+        loader = _batches(steps, 64)
+        module = CMVAEModule(cfg, gate_ranges)
+        if channels_last:
+            module = module.to(memory_format=torch.channels_last)
+        plain_loop(module, _batches(3, 64), bf16)  # warm-up
+        plain = [plain_loop(module, loader, bf16) for _ in range(repeats)]
+        light = [lightning_fit(module, loader, bf16) for _ in range(repeats)]
+        tag = f"vae_{name}"
+        out[f"{tag}_plain_img_per_s"] = statistics.median(p[0] for p in plain)
+        out[f"{tag}_lightning_img_per_s"] = statistics.median(light)
+        out[f"{tag}_lightning_overhead"] = (
+            1 - out[f"{tag}_lightning_img_per_s"] / out[f"{tag}_plain_img_per_s"]
+        )
+        out[f"{tag}_data_wait_fraction"] = statistics.median(p[1] for p in plain)
+    out["vae_default_is_bf16"] = float(resolved)
     out["vae_default_vs_fp32_reference"] = (
-        out["vae_light_bf16_cl_lightning_img_per_s"] / out["vae_reference_fp32_lightning_img_per_s"]
+        out["vae_default_lightning_img_per_s"] / out["vae_reference_fp32_lightning_img_per_s"]
     )
     return out
 

@@ -63,6 +63,15 @@ class Throughput(L.Callback):
 RUN_FILE = "mlflow_run_id"  # beside a training's checkpoints: the run they belong to
 
 
+def auto_precision(requested: str) -> str:
+    """bf16-mixed where the hardware has bf16 (AMX / AVX512-BF16 CPUs, recent GPUs), else fp32."""
+    if requested != "auto":
+        return requested
+    if torch.cuda.is_available():
+        return "bf16-mixed" if torch.cuda.is_bf16_supported() else "32-true"
+    return "bf16-mixed" if torch.cpu._is_avx512_bf16_supported() else "32-true"
+
+
 def interrupted_run(ckpt_dir: Path) -> str | None:
     """The MLflow run an interrupted training was logging to, so that its resume continues
     that run (one metric history in the UI) rather than opening a second one."""

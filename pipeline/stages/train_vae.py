@@ -45,15 +45,6 @@ from pipeline.models.vae_module import (
 from pipeline.sim.geometry import GATE_POSE_FIELDS, gate_in_view
 
 
-def auto_precision(requested: str) -> str:
-    """bf16-mixed where the hardware has bf16 (AMX / AVX512-BF16 CPUs, recent GPUs), else fp32."""
-    if requested != "auto":
-        return requested
-    if torch.cuda.is_available():
-        return "bf16-mixed" if torch.cuda.is_bf16_supported() else "32-true"
-    return "bf16-mixed" if torch.cpu._is_avx512_bf16_supported() else "32-true"
-
-
 def validate(cfg: DictConfig) -> list[tuple[Path, str]]:
     """Checks the settings; returns the (path, kind) of every training file."""
     vae = cfg.vae
@@ -112,7 +103,7 @@ def main(overrides: list[str]) -> str:
         vae["num_workers"],
     )
     module = CMVAEModule(vae, to_python(cfg.normalisation.gate_pose))
-    precision = auto_precision(vae["precision"])
+    precision = training.auto_precision(vae["precision"])
     with training.training_run(cfg, "train-vae", f"train-vae-{key}") as session:
         mlflow.log_params(
             {

@@ -1,0 +1,37 @@
+"""The benchmarks run on the real config: `make bench` is not in CI (it takes half an hour),
+so the cheap parts a config change can break are run here at tiny sizes."""
+
+import pytest
+from omegaconf import OmegaConf
+
+from benchmarks import run, training_speed
+from pipeline.config import load_config
+from pipeline.models.vae_module import CMVAEModule
+
+
+@pytest.mark.parametrize("decode_attitude", [False, True])
+def test_the_training_benchmark_batches_fit_the_configured_cm_vae(decode_attitude):
+    cfg = load_config([f"vae.decode_attitude={str(decode_attitude).lower()}"])
+    module = CMVAEModule(
+        OmegaConf.to_container(cfg.vae), OmegaConf.to_container(cfg.normalisation.gate_pose)
+    )
+    images_per_s, waited = training_speed.plain_loop(module, training_speed._batches(1, 4), False)
+    assert images_per_s > 0 and 0 <= waited < 1
+
+
+def test_a_batch_without_attitude_is_a_one_line_error():
+    cfg = load_config(["vae.decode_attitude=true"])
+    module = CMVAEModule(
+        OmegaConf.to_container(cfg.vae), OmegaConf.to_container(cfg.normalisation.gate_pose)
+    )
+    images, gates, _ = next(iter(training_speed._batches(1, 4)))
+    with pytest.raises(ValueError, match="needs batches of"):
+        module.training_step((images, gates), 0)
+
+
+def test_goal_rows_mark_missed_and_met_goals_both_ways():
+    assert run.goal_row("flights_two_vs_one_workers", 1.94)["goal"] == ">= 1.7 ok"
+    assert run.goal_row("flights_two_vs_one_workers", 1.40)["goal"] == ">= 1.7 MISSED"
+    assert run.goal_row("ui5_vs_ui1", 1.3)["goal"] == "<= 1.2 MISSED"
+    assert run.goal_row("ui5_vs_ui1", 1.1)["goal"] == "<= 1.2 ok"
+    assert run.goal_row("wall_s_executor", 200.0)["goal"] == ""
