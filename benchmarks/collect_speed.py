@@ -1,9 +1,10 @@
 """Collection throughput against the raw simulator in the same run.
 
-- perception: images/s of one worker against bare getCameraImage calls at 64x64 (goal >= 0.7);
+- perception: images/s of one worker against bare getCameraImage calls at 64x64, in turn
+  (goal >= 0.7);
 - policy: simulated s per wall s of expert flights (camera, expert, rules) against PyFlyt
   stepping without a camera (reported, no goal);
-- both with two worker processes against one (goal >= 1.6x);
+- both with two worker processes against one, started pools taking turns (goal >= 1.6x);
 - PyFlyt stepping with pybullet calls bound once against pybullet_utils' per-call lookup;
 - a frame without the drone's own (never visible) mesh against one with it.
 """
@@ -15,28 +16,33 @@ import math
 import multiprocessing
 import statistics
 import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from typing import Any
 
 import numpy as np
 import pybullet
 
+from benchmarks import timing
 from pipeline.data import units
 from pipeline.sim.factory import build_track
 from pipeline.sim.world import bind_pybullet_calls
 
 
-def _median_rate(fn, repeats: int) -> float:
-    rates = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        work = fn()
-        rates.append(work / (time.perf_counter() - start))
-    return statistics.median(rates)
+def _rate(fn: Callable[[], float]) -> float:
+    """Work per second of one call of fn (which returns its work)."""
+    start = time.perf_counter()
+    return fn() / (time.perf_counter() - start)
 
 
-def raw_camera_rate(plain: dict, frames: int, vehicle_drawn: bool = False) -> float:
-    """Bare getCameraImage on the same scene and random poses (view matrices precomputed);
-    `vehicle_drawn` puts back the drone's mesh that RacingWorld.hide_vehicle leaves out."""
+def _median_rate(fn: Callable[[], float], repeats: int) -> float:
+    return statistics.median(_rate(fn) for _ in range(repeats))
+
+
+def raw_camera(plain: dict, frames: int, vehicle_drawn: bool = False) -> Callable[[], int]:
+    """Bare getCameraImage on the same scene and random poses (view matrices precomputed), set
+    up and warmed up: a call renders `frames` and returns that count. `vehicle_drawn` puts
+    back the drone's mesh that RacingWorld.hide_vehicle leaves out."""
     world = units._WORKER["world"]
     track = build_track(plain, 0.0, 0.0, seed=0)
     world.reset(track, laps=1, seed=0)
@@ -66,7 +72,11 @@ def raw_camera_rate(plain: dict, frames: int, vehicle_drawn: bool = False) -> fl
         return frames
 
     run()  # warm-up
-    return _median_rate(run, 3)
+    return run
+
+
+def raw_camera_rate(plain: dict, frames: int, vehicle_drawn: bool = False) -> float:
+    return _median_rate(raw_camera(plain, frames, vehicle_drawn), 3)
 
 
 def raw_physics_rate(steps: int) -> float:
@@ -100,14 +110,27 @@ def unbound_physics_rate(steps: int) -> float:
         bind_pybullet_calls(av)
 
 
-def pool_rate(plain: dict, fn, indices: list[int], workers: int, weight) -> float:
-    """Work per second of fn over indices with a pool of `workers` (startup excluded)."""
-    ctx = multiprocessing.get_context("spawn")
-    with ctx.Pool(workers, units.init_worker, (plain,)) as pool:
-        pool.map(fn, indices[:workers])  # warm up: imports and numba compilation
-        start = time.perf_counter()
-        work = sum(weight(r) for r in pool.imap(fn, indices))
-        return work / (time.perf_counter() - start)
+@contextmanager
+def started_pool(plain: dict, fn, indices: list, workers: int) -> Iterator[Any]:
+    """A pool of `workers` warmed up on fn (imports and numba compilation done)."""
+    with multiprocessing.get_context("spawn").Pool(workers, units.init_worker, (plain,)) as pool:
+        pool.map(fn, indices[:workers])
+        yield pool
+
+
+def scaling(plain: dict, fn, indices: list, weight, repeats: int) -> float:
+    """Work per second of fn over indices with two workers against one, started pools taking
+    turns (`timing.take_turns`): the median of one round's ratio."""
+
+    def rate(pool) -> float:
+        return _rate(lambda: sum(weight(r) for r in pool.imap(fn, indices)))
+
+    with (
+        started_pool(plain, fn, indices, 1) as one,
+        started_pool(plain, fn, indices, 2) as two,
+    ):
+        rates = timing.take_turns({"one": lambda: rate(one), "two": lambda: rate(two)}, repeats)
+    return timing.median_ratio(rates["two"], rates["one"])
 
 
 def run(plain: dict, repeats: int = 3) -> dict[str, Any]:
@@ -125,7 +148,15 @@ def run(plain: dict, repeats: int = 3) -> dict[str, Any]:
     units.policy_episode((flights, 10**6))  # numba compilation outside the timings
     raw_fps = raw_camera_rate(plain, 400)
     drawn_fps = raw_camera_rate(plain, 400, vehicle_drawn=True)
-    perception_fps = _median_rate(lambda: len(units.perception_shard(0)["images"]), repeats)
+    # in turn with the bare camera (each round sets its scene up again: a shard rebuilds it)
+    camera_rounds = timing.take_turns(
+        {
+            "raw": lambda: _rate(raw_camera(plain, 400)),
+            "perception": lambda: _rate(lambda: len(units.perception_shard(0)["images"])),
+        },
+        repeats,
+    )
+    perception_fps = statistics.median(camera_rounds["perception"])
     hz = plain["sim"]["policy_hz"]
     policy_sim = _median_rate(
         lambda: len(units.policy_episode((flights, 0))["arrays"]["images"]) / hz, repeats
@@ -134,24 +165,24 @@ def run(plain: dict, repeats: int = 3) -> dict[str, Any]:
     physics_unbound = unbound_physics_rate(1200)
     shards = list(range(8))
     episodes = [(flights, i) for i in range(6)]
-    per_one = pool_rate(plain, units.perception_shard, shards, 1, lambda r: len(r["images"]))
-    per_two = pool_rate(plain, units.perception_shard, shards, 2, lambda r: len(r["images"]))
-    pol_one = pool_rate(
-        plain, units.policy_episode, episodes, 1, lambda r: len(r["arrays"]["images"]) / hz
+    perception_scaling = scaling(
+        plain, units.perception_shard, shards, lambda r: len(r["images"]), repeats
     )
-    pol_two = pool_rate(
-        plain, units.policy_episode, episodes, 2, lambda r: len(r["arrays"]["images"]) / hz
+    policy_scaling = scaling(
+        plain, units.policy_episode, episodes, lambda r: len(r["arrays"]["images"]) / hz, repeats
     )
     return {
         "raw_camera_fps": raw_fps,
         "raw_camera_fps_vehicle_drawn": drawn_fps,
         "render_hidden_vs_drawn_vehicle": raw_fps / drawn_fps,
         "perception_fps_one_worker": perception_fps,
-        "perception_vs_raw_camera": perception_fps / raw_fps,
+        "perception_vs_raw_camera": timing.median_ratio(
+            camera_rounds["perception"], camera_rounds["raw"]
+        ),
         "policy_sim_s_per_wall_s": policy_sim,
         "pyflyt_sim_s_per_wall_s": physics_sim,
         "policy_vs_pyflyt": policy_sim / physics_sim,
         "pyflyt_bound_vs_unbound_calls": physics_sim / physics_unbound,
-        "perception_two_vs_one_workers": per_two / per_one,
-        "policy_two_vs_one_workers": pol_two / pol_one,
+        "perception_two_vs_one_workers": perception_scaling,
+        "policy_two_vs_one_workers": policy_scaling,
     }

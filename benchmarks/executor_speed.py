@@ -26,7 +26,7 @@ import time
 from contextlib import ExitStack
 from typing import Any
 
-from benchmarks.timing import median_seconds
+from benchmarks import timing
 from pipeline import closed_loop, executor
 
 WORKERS = 2
@@ -70,12 +70,9 @@ def run(plain: dict[str, Any], flights: int = 12, units: int = 400, repeats: int
 
     def take_turns(a: str, b: str) -> tuple[dict[str, float], float]:
         """Median batch seconds of pools a and b, and the median of b's time over a's."""
-        times: dict[str, list[float]] = {a: [], b: []}
-        for _ in range(repeats):
-            for name in (a, b):
-                times[name].append(batch_s(name))
-        ratios = [tb / ta for ta, tb in zip(times[a], times[b])]
-        return {k: statistics.median(v) for k, v in times.items()}, statistics.median(ratios)
+        times = timing.take_turns({name: lambda n=name: batch_s(n) for name in (a, b)}, repeats)
+        medians = {name: statistics.median(t) for name, t in times.items()}
+        return medians, timing.median_ratio(times[b], times[a])
 
     def per_unit(kind: str) -> float:
         """Seconds per unit of a started pool (start-up excluded)."""
@@ -84,7 +81,7 @@ def run(plain: dict[str, Any], flights: int = 12, units: int = 400, repeats: int
             def feed() -> None:
                 assert sum(1 for _ in pool.imap(_nothing, range(units))) == units
 
-            return median_seconds(feed, repeats, warmup=1) / units
+            return timing.median_seconds(feed, repeats, warmup=1) / units
 
     overhead = {"local": per_unit("local")}
     with ExitStack() as stack:

@@ -4,7 +4,7 @@ so the cheap parts a config change can break are run here at tiny sizes."""
 import pytest
 from omegaconf import OmegaConf
 
-from benchmarks import run, training_speed
+from benchmarks import run, timing, training_speed
 from pipeline.config import load_config
 from pipeline.models.vae_module import CMVAEModule
 
@@ -35,3 +35,24 @@ def test_goal_rows_mark_missed_and_met_goals_both_ways():
     assert run.goal_row("ui5_vs_ui1", 1.3)["goal"] == "<= 1.2 MISSED"
     assert run.goal_row("ui5_vs_ui1", 1.1)["goal"] == "<= 1.2 ok"
     assert run.goal_row("wall_s_executor", 200.0)["goal"] == ""
+
+
+def test_variants_take_turns_and_ratios_pair_their_own_round():
+    calls: list[str] = []
+
+    def measure(name: str, values: list[float]):
+        def call() -> float:
+            calls.append(name)
+            return values[calls.count(name) - 1]
+
+        return call
+
+    # b is twice as fast as a in every round while the machine slows down 10x between rounds
+    rounds = timing.take_turns(
+        {"a": measure("a", [1.0, 10.0, 100.0]), "b": measure("b", [2.0, 20.0, 200.0])}, 3
+    )
+    assert calls == ["a", "b"] * 3
+    assert rounds == {"a": [1.0, 10.0, 100.0], "b": [2.0, 20.0, 200.0]}
+    assert timing.median_ratio(rounds["b"], rounds["a"]) == 2.0
+    with pytest.raises(ValueError):
+        timing.median_ratio([1.0], [1.0, 2.0])
