@@ -146,7 +146,6 @@ def run(plain: dict, repeats: int = 3) -> dict[str, Any]:
     policy = plain["collect"]["policy"]
     flights = units.EpisodeSet("policy", policy["radius_noise"], policy["height_noise"])
     units.policy_episode((flights, 10**6))  # numba compilation outside the timings
-    raw_fps = raw_camera_rate(plain, 400)
     drawn_fps = raw_camera_rate(plain, 400, vehicle_drawn=True)
     # in turn with the bare camera (each round sets its scene up again: a shard rebuilds it)
     camera_rounds = timing.take_turns(
@@ -157,6 +156,7 @@ def run(plain: dict, repeats: int = 3) -> dict[str, Any]:
         repeats,
     )
     perception_fps = statistics.median(camera_rounds["perception"])
+    raw_fps = statistics.median(camera_rounds["raw"])
     hz = plain["sim"]["policy_hz"]
     policy_sim = _median_rate(
         lambda: len(units.policy_episode((flights, 0))["arrays"]["images"]) / hz, repeats
