@@ -1,7 +1,8 @@
 """Collection throughput against the raw simulator in the same run.
 
 - perception: images/s of one worker against bare getCameraImage calls at 64x64, in turn
-  (goal >= 0.7);
+  (goal >= 0.7), on shards of the configured `collect.perception.shard_size` (each shard
+  rebuilds its track's world, about 80 ms here, so the shard size is part of what is measured);
 - policy: simulated s per wall s of expert flights (camera, expert, rules) against PyFlyt
   stepping without a camera (reported, no goal);
 - both with two worker processes against one, started pools taking turns (goal >= 1.6x);
@@ -139,7 +140,7 @@ def run(plain: dict, repeats: int = 3) -> dict[str, Any]:
         **plain,
         "collect": {
             **spec,
-            "perception": {**spec["perception"], "shard_size": 200, "images": 10**9},
+            "perception": {**spec["perception"], "images": 10**9},
         },
     }
     units.init_worker(plain)

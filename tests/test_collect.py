@@ -117,11 +117,19 @@ def test_same_seed_same_bytes_whatever_the_workers(smoke_data, tmp_path, mlflow_
         assert not np.array_equal(a["images"][:100], b["images"][:100])
 
 
-SMALL = [
+def test_episode_batches_fly_what_the_remaining_frames_need():
+    assert collect.episodes_to_fly(300, flown=0, episodes=0, workers=2) == 2  # one per worker
+    assert collect.episodes_to_fly(100, flown=700, episodes=1, workers=2) == 1
+    assert collect.episodes_to_fly(1000, flown=1400, episodes=2, workers=2) == 2
+    assert collect.episodes_to_fly(4000, flown=1400, episodes=2, workers=2) == 4  # two per worker
+
+
+SMALL = [  # one held-out level: each held-out set flies two whole expert episodes
     "scale=smoke",
     "collect.workers=1",
     "collect.perception.images=50",
     "collect.policy.images=50",
+    "collect.heldout.levels=[[1.0,2.0]]",
 ]
 
 

@@ -39,6 +39,7 @@ SMALL_COLLECT = [
     "collect.perception.images=60",
     "collect.policy.images=60",
     "collect.heldout.images=30",
+    "collect.heldout.levels=[[1.0,2.0]]",  # one held-out set: its phase, at a third of the cost
 ]
 VAE = ["vae.epochs=3"]
 EVAL = ["eval.models=[BC,BCE-UI5]", "eval.levels=[[0,0],[1,2]]", "eval.workers=2"]

@@ -21,7 +21,15 @@ def built(smoke_models, tmp_path_factory):
     overrides = [*smoke_models["overrides"], f"report.path={out}"]
     with tracking_uri(smoke_models["uri"]):
         evaluate.main([*overrides, "eval.models=[expert,BC,BCE-UI5]"])
-        sweep.main(["--param", "policy.action=mean,mode", *overrides, "eval.models=[BCE-UI5]"])
+        sweep.main(
+            [
+                "--param",
+                "policy.action=mean,mode",
+                *overrides,
+                "eval.models=[BCE-UI5]",
+                "eval.levels=[[1.5,2.5]]",  # the swept table needs one level
+            ]
+        )
         uncertainty.main([*overrides, "uncertainty.propagations=[mc,mean]"])
         path = report.main(overrides)
     return {**smoke_models, "path": path, "html": path.read_text()}

@@ -147,8 +147,8 @@ def test_report_shows_the_latest_ranking_and_ladder_studies(smoke_study, tmp_pat
             [
                 *smoke_study["overrides"],
                 "study=ladder",
-                LEVELS,
-                "study.seeds=[0,1]",
+                "eval.levels=[[1.5,2.5]]",  # the report's sections need one level, one seed
+                "study.seeds=[0]",
                 "study.tracks=2",
                 "study.datasets=[policy]",
             ]

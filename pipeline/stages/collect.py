@@ -11,6 +11,7 @@ Usage: python -m pipeline.stages.collect [scale=smoke] [collect.seed=3] [collect
 from __future__ import annotations
 
 import contextlib
+import math
 import tempfile
 import time
 from dataclasses import dataclass
@@ -135,16 +136,18 @@ def collect_episodes(
     plain: dict, writer: DatasetWriter, pool, target: Target, log: list[UnitRow]
 ) -> dict[str, float]:
     """Expert episodes in order until the target count; the last episode is cut to fit."""
-    batch = 2 * plain["collect"]["workers"]
-    episode, passed, total, finished, episodes = 0, 0, 0, 0, 0
+    workers = plain["collect"]["workers"]
+    episode, passed, total, finished, episodes, flown = 0, 0, 0, 0, 0, 0
     with tqdm(total=target.images, unit="img", desc=target.name) as bar:
         while writer.count < target.images:
+            batch = episodes_to_fly(target.images - writer.count, flown, episodes, workers)
             tasks = [(target.episodes, i) for i in range(episode, episode + batch)]
             episode += batch
             for (_, index), (node, result) in zip(tasks, pool.imap(units.policy_episode, tasks)):
                 if writer.count >= target.images:
                     break
                 arrays = result["arrays"]
+                flown += len(arrays["images"])
                 keep = min(len(arrays["images"]), target.images - writer.count)
                 writer.append({k: v[:keep] for k, v in arrays.items()})
                 bar.update(keep)
@@ -160,6 +163,17 @@ def collect_episodes(
         f"{target.name}_expert_pass_fraction": passed / max(total, 1),
         f"{target.name}_expert_finished_episodes": finished,
     }
+
+
+def episodes_to_fly(remaining: int, flown: int, episodes: int, workers: int) -> int:
+    """The next batch's episode count: enough for the `remaining` frames at the mean length of
+    the `episodes` kept so far (`flown` frames; one per worker before any), at most two per
+    worker. Episodes are kept in index order and the last is cut, so the data does not depend
+    on it; a fixed batch of two per worker flew episodes whose frames were all dropped (most of
+    the flights of a smoke collect, up to 3 of the ~8 of a default held-out set)."""
+    if episodes == 0:
+        return workers
+    return max(1, min(2 * workers, math.ceil(remaining * episodes / flown)))
 
 
 def reusable(path: Path, kind: str, wanted_hash: str) -> bool:
