@@ -124,7 +124,7 @@ def test_episode_batches_fly_what_the_remaining_frames_need():
     assert collect.episodes_to_fly(4000, flown=1400, episodes=2, workers=2) == 4  # two per worker
 
 
-SMALL = [  # one held-out level: each held-out set flies two whole expert episodes
+SMALL = [  # one held-out level: each held-out set costs at least one whole expert episode
     "scale=smoke",
     "collect.workers=1",
     "collect.perception.images=50",
