@@ -59,13 +59,14 @@ def run(plain: dict[str, Any], flights: int = 12, units: int = 400, repeats: int
                 settings[kind], workers, closed_loop.init_worker, (settings[kind], None, {}, {})
             )
         )
-        for _ in pools[name].imap(closed_loop.run_job, warmup):
+        for _ in pools[name].imap(closed_loop.run_fleet, closed_loop.fleets(warmup, 1)):
             first[name] = first.get(name) or time.perf_counter() - begin
         started[name] = time.perf_counter() - begin
 
     def batch_s(name: str) -> float:
         begin = time.perf_counter()
-        assert sum(1 for _ in pools[name].imap(closed_loop.run_job, jobs)) == len(jobs)
+        units = closed_loop.fleets(jobs, 1)
+        assert sum(1 for _ in pools[name].imap(closed_loop.run_fleet, units)) == len(jobs)
         return time.perf_counter() - begin
 
     def take_turns(a: str, b: str) -> tuple[dict[str, float], float]:

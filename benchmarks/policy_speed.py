@@ -13,7 +13,7 @@ import torch
 from omegaconf import DictConfig
 from tensordict.nn import TensorDictModule
 
-from benchmarks.timing import median_us
+from benchmarks.timing import median_ratio, median_us, take_turns
 from pipeline import closed_loop
 from pipeline.config import as_dict
 from pipeline.data.normalisation import RangeNormaliser
@@ -29,8 +29,8 @@ from pipeline.models.predictive import (
     policy_for,
 )
 from pipeline.models.store import build_head, cmvae_from_payload
-from pipeline.sim.env import DroneRacingEnv
-from pipeline.sim.rollout import fly
+from pipeline.sim.env import DroneRacingEnv, RacingFleet
+from pipeline.sim.rollout import fly, fly_fleet
 
 
 def naive_head(head: PolicyEnsemble, z: torch.Tensor, members: int):
@@ -150,20 +150,31 @@ def parts_alone_s(
     return {"physics": physics, "render": render, "policy": time.perf_counter() - start}
 
 
+# The timed flights: alone in turn, then all at once as one fleet. Eight, because the encoder
+# amortises its per-call cost from about four frames a call on (0.5 ms a frame at 8, 0.85 alone).
+SEEDS = tuple(range(1, 9))
+
+
 def closed_loop_speed(
-    plain: dict, world_rate: float, camera_fps: float, policy_s: float
+    plain: dict, world_rate: float, camera_fps: float, policy_s: float, rounds: int = 3
 ) -> dict[str, float]:
-    """Simulated seconds per wall second of a BCE-UI5 flight, against PyFlyt alone and against
-    the bound from its parts: physics, rendering and policy calls measured alone on the same
-    flight's own work (`parts_alone_s`), so that the ratio is what the loop around them costs
-    (TorchRL's rollout, the race rules, the expert's label, state reads). Beside it the generic
-    bound from `world_rate`, `camera_fps` and `policy_s` (PyFlyt hovering, random views that
-    mostly miss the gates, a random image): an in-flight frame shows more gate and renders
-    slower than those views, so that bound is one no loop reaches."""
+    """Simulated seconds per wall second of BCE-UI5 flights, against PyFlyt alone and against
+    the bound from their parts: physics, rendering and policy calls measured alone on the
+    same flights' own work (`parts_alone_s`), so that the ratio is what the loop around them
+    costs (TorchRL's rollout, the race rules, the expert's label, state reads). Beside it
+    the generic bound from `world_rate`, `camera_fps` and `policy_s` (PyFlyt hovering, random
+    views, a random image), which no loop reaches.
+
+    The same flights flown as one `RacingFleet` (one policy call per step for all): the
+    policy flies the expert's commands, so each row flies exactly its lone flight and the
+    fleet's speed-up over flying them in turn (timed in the same rounds) and its ratio to
+    the same parts bound compare like with like. A fleet beats the bound when one policy
+    call for all its frames costs less than one per frame."""
     hz = plain["sim"]["policy_hz"]
     generic_bound = 1.0 / (1.0 / world_rate + hz / camera_fps + hz * policy_s)
     torch.set_num_threads(1)
-    env = DroneRacingEnv(plain, laps=1)
+    envs = [DroneRacingEnv(plain, laps=1) for _ in SEEDS]
+    env, fleet = envs[0], RacingFleet(envs)
     norm = RangeNormaliser.from_cfg(plain["normalisation"]["commands"])
     policy = PredictivePolicy(
         CMVAE(10, "light", "unconstrained"), PolicyEnsemble(5, 10, [256, 16], 4, 1e-4), 5, 5, norm
@@ -172,30 +183,45 @@ def closed_loop_speed(
         PayAndFollowExpert(policy), in_keys=["pixels", "expert_action"], out_keys=["action"]
     )
     fly(env, module, 0, 0)  # first calls (numba, torch) outside the timing
-    rates, ratios, steps_ms = [], [], defaultdict(list)
+    parts: dict[str, float] = defaultdict(float)
+    steps = sim_s = 0.0
     with torch.no_grad():
-        for seed in range(1, 4):
-            with recorded_setpoints(env) as setpoints:  # an untimed flight, the same as the next
-                _, td = fly(env, module, seed, seed, return_rollout=True)
+        for seed in SEEDS:
+            with recorded_setpoints(env) as setpoints:  # an untimed flight, as the timed ones
+                flight, td = fly(env, module, seed, seed, return_rollout=True)
+            for name, seconds in parts_alone_s(env, policy, td, setpoints, seed).items():
+                parts[name] += seconds
+            steps, sim_s = steps + len(td), sim_s + flight.sim_time_s
+
+        def alone() -> float:
             start = time.perf_counter()
-            flight = fly(env, module, seed, seed)
-            wall = time.perf_counter() - start
-            parts = parts_alone_s(env, policy, td, setpoints, seed)
-            rates.append(flight.sim_time_s / wall)
-            ratios.append(sum(parts.values()) / wall)
-            steps = len(td)
-            steps_ms["closed_loop"].append(1e3 * wall / steps)
-            for name, seconds in parts.items():
-                steps_ms[name].append(1e3 * seconds / steps)
-    env.close()
-    rate = statistics.median(rates)
+            flown = sum(fly(env, module, seed, seed).sim_time_s for seed in SEEDS)
+            assert flown == sim_s, "the timed flights differ from the measured ones"
+            return time.perf_counter() - start
+
+        def together() -> float:
+            start = time.perf_counter()
+            flown = sum(f.sim_time_s for f, _ in fly_fleet(fleet, module, [(s, s) for s in SEEDS]))
+            assert flown == sim_s, "the fleet's rows differ from the lone flights"
+            return time.perf_counter() - start
+
+        walls = take_turns({"alone": alone, "fleet": together}, rounds)
+    fleet.close()
+    for each in envs:
+        each.close()
+    bound = sum(parts.values())
+    wall = statistics.median(walls["alone"])
     return {
-        "closed_loop_sim_s_per_wall_s": rate,
-        "closed_loop_vs_pyflyt": rate / world_rate,
-        "closed_loop_vs_parts_bound": statistics.median(ratios),
-        **{f"{name}_ms_per_step": statistics.median(v) for name, v in steps_ms.items()},
+        "closed_loop_sim_s_per_wall_s": sim_s / wall,
+        "closed_loop_vs_pyflyt": sim_s / wall / world_rate,
+        "closed_loop_vs_parts_bound": statistics.median(bound / w for w in walls["alone"]),
+        "closed_loop_ms_per_step": 1e3 * wall / steps,
+        **{f"{name}_ms_per_step": 1e3 * seconds / steps for name, seconds in parts.items()},
         "closed_loop_generic_parts_bound_sim_s_per_wall_s": generic_bound,
-        "closed_loop_vs_generic_parts_bound": rate / generic_bound,
+        "closed_loop_vs_generic_parts_bound": sim_s / wall / generic_bound,
+        "fleet_sim_s_per_wall_s": sim_s / statistics.median(walls["fleet"]),
+        "fleet_vs_alone": median_ratio(walls["alone"], walls["fleet"]),
+        "fleet_vs_parts_bound": statistics.median(bound / w for w in walls["fleet"]),
     }
 
 

@@ -41,6 +41,7 @@ GOALS = {  # metric: (goal, higher is better)
     "flights_ray_vs_local": (0.9, True),
     "flights_two_vs_one_workers": (1.7, True),
     "closed_loop_vs_parts_bound": (0.9, True),
+    "fleet_vs_parts_bound": (0.9, True),
 }
 
 

@@ -2,9 +2,10 @@
 
 A job is (model, policy seed, level, track, trial). Tracks and episode seeds depend on (level,
 track, trial) only, so every model (and every training seed of it) flies the same tracks with
-the same motor noise; the expert flies each once. Workers hold one TorchRL
-environment and the trained networks; torch runs single-threaded in each so two workers fill
-two cores without oversubscription.
+the same motor noise; the expert flies each once. Workers hold TorchRL environments and the
+trained networks; torch runs single-threaded in each so two workers fill two cores without
+oversubscription. A worker flies `eval.fleet` jobs of one model, seed and level at a time in
+lockstep (`RacingFleet`), one policy call for all of them.
 """
 
 from __future__ import annotations
@@ -47,10 +48,11 @@ from pipeline.models.store import (
 )
 from pipeline.plotting import plt, save
 from pipeline.seeding import derive_seed
-from pipeline.sim.env import DroneRacingEnv, expert_policy
+from pipeline.sim.env import DroneRacingEnv, RacingFleet, expert_policy
 from pipeline.sim.factory import build_track, check_world
 from pipeline.sim.plots import plot_flights
-from pipeline.sim.rollout import Flight, fly
+from pipeline.sim.rollout import Flight, fly_fleet
+from pipeline.sim.track import Track
 from pipeline.sim.world import Ending
 
 EXPERT = "expert"
@@ -160,7 +162,8 @@ def init_worker(
     specs: dict[str, ModelSpec],
 ) -> None:
     torch.set_num_threads(1)
-    _WORKER["env"] = DroneRacingEnv(plain)
+    _WORKER["plain"] = plain
+    _WORKER["envs"] = [DroneRacingEnv(plain)]  # grown to the largest fleet flown
     policies: dict[tuple[str, int], Any] = {(EXPERT, 0): expert_policy()}
     if encoder_payload is not None:
         encoder = cmvae_from_payload(encoder_payload)
@@ -196,34 +199,65 @@ class FlightResult:
     node: str = ""  # where it flew (pipeline.executor.node_name)
 
 
-def end_offset(env: DroneRacingEnv, flight) -> np.ndarray:
+def end_offset(track: Track, flight: Flight) -> np.ndarray:
     """Where the flight ended relative to the gate it was flying to: (along its normal,
     lateral, vertical) in metres; negative along = short of the gate plane."""
-    return env.track.gate(flight.gates_passed).local(flight.positions[-1])
+    return track.gate(flight.gates_passed).local(flight.positions[-1])
 
 
-def run_job(job: Job) -> FlightResult:
-    env: DroneRacingEnv = _WORKER["env"]
-    env.radius_noise, env.height_noise = job.radius_noise, job.height_noise
-    entry = _WORKER["policies"][(job.model, job.seed)]
-    if job.model == EXPERT:
+def fleet_of(size: int) -> RacingFleet:
+    """A fleet of this worker's first `size` environments (more are built when needed)."""
+    envs: list[DroneRacingEnv] = _WORKER["envs"]
+    while len(envs) < size:
+        envs.append(DroneRacingEnv(_WORKER["plain"]))
+    return RacingFleet(envs[:size])
+
+
+def run_fleet(jobs: Sequence[Job]) -> list[FlightResult]:
+    """Fly jobs of one model, training seed and level together, one policy call per step for
+    all of them (`fleets`)."""
+    first = jobs[0]
+    fleet = fleet_of(len(jobs))
+    fleet.set_noise(first.radius_noise, first.height_noise)
+    entry = _WORKER["policies"][(first.model, first.seed)]
+    if first.model == EXPERT:
         policy = entry
     else:
-        entry[0].reseed(job.episode_seed)
+        entry[0].reseed([job.episode_seed for job in jobs])
         policy = entry[1]
-    flight, td = fly(env, policy, job.track_seed, job.episode_seed, return_rollout=True)
-    learned = STD_KEYS[0] in td.keys(include_nested=False)
-    stds = {key: float(td[key].mean()) if learned else 0.0 for key in STD_KEYS}
-    series = None
-    if learned:  # per step: time, gates so far, and the uncertainty score of each std part
-        commands = _WORKER["commands"]
-        series = {
-            "time": td["next", "sim_time"].squeeze(-1).numpy(),
-            "gates": td["next", "gates_passed"].squeeze(-1).numpy(),
-            **{key: uncertainty_score(td[key], commands).numpy() for key in STD_KEYS},
-        }
-    frames = visited_frames(env, td) if job.record else None
-    return FlightResult(job, flight, stds, series, end_offset(env, flight), frames)
+    flown = fly_fleet(fleet, policy, [(job.track_seed, job.episode_seed) for job in jobs])
+    results = []
+    for job, env, (flight, td) in zip(jobs, fleet.envs, flown):
+        learned = STD_KEYS[0] in td.keys(include_nested=False)
+        stds = {key: float(td[key].mean()) if learned else 0.0 for key in STD_KEYS}
+        series = None
+        if learned:  # per step: time, gates so far, and the uncertainty score of each std part
+            commands = _WORKER["commands"]
+            series = {
+                "time": td["next", "sim_time"].squeeze(-1).numpy(),
+                "gates": td["next", "gates_passed"].squeeze(-1).numpy(),
+                **{key: uncertainty_score(td[key], commands).numpy() for key in STD_KEYS},
+            }
+        frames = visited_frames(env, td) if job.record else None
+        offset = end_offset(env.track, flight)
+        results.append(FlightResult(job, flight, stds, series, offset, frames))
+    return results
+
+
+def fleets(jobs: Sequence[Job], size: int) -> list[tuple[Job, ...]]:
+    """The jobs in groups of at most `size` that can fly in one fleet (the same model,
+    training seed and level), in the order their first job comes; size 1 keeps job order.
+    The grouping depends on the jobs and `size` only, so results do not depend on workers."""
+    groups: list[list[Job]] = []
+    open_group: dict[tuple[str, int, int], list[Job]] = {}
+    for job in jobs:
+        key = (job.model, job.seed, job.level)
+        group = open_group.get(key)
+        if group is None or len(group) == size:
+            group = open_group[key] = []
+            groups.append(group)
+        group.append(job)
+    return [tuple(group) for group in groups]
 
 
 def visited_frames(env: DroneRacingEnv, td) -> dict[str, np.ndarray]:
@@ -247,11 +281,18 @@ def run_jobs(
     plain: dict, jobs: list[Job], workers: int, encoder_payload, heads, specs
 ) -> Iterator[FlightResult]:
     """Results in job order, from `workers` workers of the config's executor (inline when
-    local with one worker); each worker loads the models once."""
+    local with one worker), each flying fleets of `eval.fleet` jobs; each worker loads the
+    models once."""
     init_args = (plain, encoder_payload, heads, specs)
+    order = {job: index for index, job in enumerate(jobs)}
+    waiting: dict[int, FlightResult] = {}
+    following = 0  # index of the next result to yield
     with executor.worker_pool(plain, workers, init_worker, init_args) as pool:
-        for node, result in pool.imap(run_job, jobs):
-            yield replace(result, node=node)
+        for node, results in pool.imap(run_fleet, fleets(jobs, plain["eval"]["fleet"])):
+            waiting.update({order[r.job]: replace(r, node=node) for r in results})
+            while following in waiting:
+                yield waiting.pop(following)
+                following += 1
 
 
 FAILURES = (Ending.CRASH, Ending.LEFT_ARENA, Ending.MISSED, Ending.GATE_TIMEOUT)

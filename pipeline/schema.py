@@ -330,6 +330,7 @@ class Eval:
     trials: int = MISSING
     seed: int = MISSING
     workers: int = MISSING
+    fleet: int = MISSING
     samples: int = MISSING
     members: int = MISSING
     bc_run_id: Optional[str] = MISSING
@@ -339,7 +340,7 @@ class Eval:
     paper_table: dict[str, list[int]] = MISSING
 
     def __post_init__(self) -> None:
-        at_least_one(self, "eval", "tracks", "trials", "workers", "samples", "members")
+        at_least_one(self, "eval", "tracks", "trials", "workers", "fleet", "samples", "members")
         positive(self.failure_window_s, "eval.failure_window_s")
         noise_levels(self.levels, "eval.levels")
         distinct(self.models, "eval.models", "models")

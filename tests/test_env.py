@@ -1,12 +1,13 @@
 import functools
 
+import numpy as np
 import pytest
 import torch
 from tensordict import TensorDict
 from torchrl.envs import ParallelEnv, check_env_specs
 
-from pipeline.sim.env import DroneRacingEnv, expert_policy
-from pipeline.sim.rollout import fly
+from pipeline.sim.env import DroneRacingEnv, RacingFleet, expert_policy
+from pipeline.sim.rollout import fly, fly_fleet
 
 
 @pytest.mark.slow
@@ -38,6 +39,27 @@ def test_reset_with_seeds_is_reproducible(plain):
         env.close()
     torch.testing.assert_close(a["next", "vehicle_state"], b["next", "vehicle_state"])
     assert torch.equal(a["next", "pixels"], b["next", "pixels"])
+
+
+def test_a_fleet_flies_each_row_as_its_environment_flies_alone(plain):
+    """Two one-lap expert flights in lockstep, of different lengths: each row (the one that
+    ended first stayed frozen while the other flew on) is its flight alone, step for step."""
+    envs = [DroneRacingEnv(plain, 1.5, 2.5, laps=1) for _ in range(2)]
+    seeds = [(5, 5), (6, 7)]
+    try:
+        alone = [fly(envs[0], expert_policy(), *s, return_rollout=True) for s in seeds]
+        fleet = RacingFleet(envs)
+        check_env_specs(fleet)
+        together = fly_fleet(fleet, expert_policy(), seeds)
+    finally:
+        for env in envs:
+            env.close()
+    assert len(alone[0][1]) != len(alone[1][1])  # one row waits for the other
+    for (flight, td), (row_flight, row) in zip(alone, together):
+        assert row_flight.gates_passed == flight.gates_passed == 8
+        assert row.batch_size == td.batch_size
+        assert np.array_equal(row_flight.positions, flight.positions)
+        assert torch.equal(row["next", "pixels"], td["next", "pixels"])
 
 
 @pytest.mark.slow

@@ -74,7 +74,7 @@ def test_failure_auroc_is_logged_for_ensembles_that_failed(smoke_eval):
 
 
 def flight_rows(endings, steps=90, hz=30.0, rise_s=None):
-    """Flight results as run_job returns them (the fields failure_aurocs reads), with a score
+    """Flight results as run_fleet returns them (the fields failure_aurocs reads), with a score
     that jumps `rise_s` before each end."""
     rows = []
     for ending in endings:
@@ -86,6 +86,20 @@ def flight_rows(endings, steps=90, hz=30.0, rise_s=None):
         series.update({key: score for key in STD_KEYS})
         rows.append(SimpleNamespace(flight=SimpleNamespace(ending=ending), series=series))
     return rows
+
+
+def test_fleets_group_jobs_of_one_model_seed_and_level_in_job_order():
+    """Size 1 is job order; larger fleets hold one model, training seed and level, at most
+    `size` jobs, each fleet where its first job stands; every job flies once."""
+    jobs = closed_loop.make_jobs(["expert", "BC"], [[0, 0], [1, 2]], 3, 1, seed=0, policy_seeds=2)
+    assert closed_loop.fleets(jobs, 1) == [(job,) for job in jobs]
+    groups = closed_loop.fleets(jobs, 2)
+    flown = [job for group in groups for job in group]
+    assert len(flown) == len(jobs) and set(flown) == set(jobs)
+    assert all(len({(j.model, j.seed, j.level) for j in group}) == 1 for group in groups)
+    assert [len(group) for group in groups] == [2, 2, 2, 1, 1, 1] * 2
+    firsts = [jobs.index(group[0]) for group in groups]
+    assert firsts == sorted(firsts)
 
 
 def test_failure_auroc_on_constructed_flights():
@@ -120,6 +134,7 @@ def test_expert_flies_every_level(smoke_eval):
     "override,match",
     [
         ("eval.samples=0", "eval.samples must be at least 1"),
+        ("eval.fleet=0", "eval.fleet must be at least 1"),
         ("eval.models=[BC,wizard]", "unknown eval.models"),
         ("eval.levels=[[1.0]]", "pairs of numbers, got \\[1.0\\]"),
         ("eval.levels=[[1.0,-2.0]]", "non-negative"),
@@ -150,6 +165,41 @@ def test_policies_fly_only_with_the_cm_vae_whose_latent_they_were_trained_on(smo
             store.load_policy_payload(cfg, "bc", LATENT, bc_run, vae_run_id=other)
         with pytest.raises(StageInputError, match="no finished train-ensemble run"):
             store.load_policy_payload(cfg, "bc", LATENT, vae_run_id=other)
+
+
+def test_fleets_of_two_fly_the_jobs_in_order_and_the_expert_as_alone(smoke_models):
+    """The trained smoke ensemble and the expert on two tracks, fleets of 1 and of 2: the
+    same jobs in the same order, the expert's flights identical; a learned
+    flight in a fleet follows its lone flight (the batched encoder differs in the last
+    float bits only) and carries its uncertainty series."""
+    import torch
+
+    from pipeline.config import as_dict
+
+    models = "eval.models=[expert,BCE-UI5]"
+    cfg = load_config([*smoke_models["overrides"], models])
+    specs = closed_loop.model_specs(cfg)
+    with tracking_uri(smoke_models["uri"]):
+        encoder, heads, _ = closed_loop.load_trained(cfg, specs)
+    jobs = closed_loop.make_jobs(list(cfg.eval.models), [[1.5, 2.5]], 2, 1, cfg.eval.seed)
+    flown, threads = {}, torch.get_num_threads()
+    for size in (1, 2):
+        plain = as_dict(load_config([*smoke_models["overrides"], models, f"eval.fleet={size}"]))
+        try:  # one worker: inline, in this process
+            flown[size] = list(closed_loop.run_jobs(plain, jobs, 1, encoder, heads, specs))
+        finally:
+            for env in closed_loop._WORKER.pop("envs", []):
+                env.close()
+            closed_loop._WORKER.clear()
+            torch.set_num_threads(threads)
+    assert [r.job for r in flown[1]] == [r.job for r in flown[2]] == jobs
+    for alone, together in zip(flown[1], flown[2]):
+        a, b = alone.flight.positions, together.flight.positions
+        if alone.job.model == "expert":
+            assert np.array_equal(a, b)
+        else:
+            np.testing.assert_allclose(a[:20], b[:20], atol=1e-4)
+            assert together.series is not None and len(together.series["time"]) == len(b) - 1
 
 
 @pytest.mark.parametrize(
@@ -188,5 +238,6 @@ def test_a_bc_flies_on_the_latent_it_trained_on_whatever_the_run_says(trained, f
     try:
         assert closed_loop._WORKER["policies"][("BC", 0)][0].propagation == flown
     finally:
-        closed_loop._WORKER["env"].close()
+        for env in closed_loop._WORKER["envs"]:
+            env.close()
         closed_loop._WORKER.clear()

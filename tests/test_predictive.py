@@ -104,6 +104,27 @@ def test_samples_change_the_prediction_and_seed_fixes_it():
         PredictivePolicy(encoder, head, 0, 5, norm)
 
 
+def test_a_row_of_a_reseeded_batch_draws_what_it_draws_alone():
+    """Reseeded with one seed per row (a fleet's flights), row k's latent samples are those of
+    the same frame alone under seed k, whatever flies beside it; a seed count that is neither
+    one nor the batch size is an error."""
+    torch.manual_seed(5)
+    encoder = CMVAE(10, "light", "unconstrained").eval()
+    head = PolicyEnsemble(5, 10, [32, 16], 4, 1e-4).eval()
+    norm = RangeNormaliser([-1, -3, -3, -1], [7, 3, 3, 1])
+    policy = PredictivePolicy(encoder, head, samples=5, members=5, commands=norm)
+    mu, logvar = torch.randn(3, 10), torch.randn(3, 10)
+    policy.reseed([7, 8, 9])
+    together = policy.latent_samples(mu, logvar)
+    for row, seed in enumerate((7, 8, 9)):
+        policy.reseed(seed)
+        alone = policy.latent_samples(mu[row : row + 1], logvar[row : row + 1])
+        assert torch.equal(together[:, row], alone[:, 0])
+    policy.reseed([1, 2])
+    with pytest.raises(ValueError, match="2 sample streams for a batch of 3"):
+        policy.latent_samples(mu, logvar)
+
+
 def test_sigma_points_are_exact_through_a_linear_map():
     torch.manual_seed(5)
     d = 10

@@ -5,6 +5,7 @@ tracks: 6                # noisy tracks per level (the authors' protocol: 6 trac
 trials: 2
 seed: 2000               # track k of level l has seed derive(seed, l, k): every model sees the same
 workers: 2
+fleet: 1                 # flights a worker flies in lockstep, one policy call for all (RacingFleet)
 samples: 5               # N latent samples of the generic `BCE` model (sweeps)
 members: ${policy.members}   # M members used by the ensemble models (any prefix of the trained ones)
 bc_run_id: null          # explicit train-ensemble runs; null = latest finished of the scale

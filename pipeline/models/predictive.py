@@ -13,7 +13,7 @@ command between two good ones.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -123,14 +123,29 @@ class PredictivePolicy(nn.Module):
         self.inputs, self.gate_ranges = validate_inputs(inputs), gate_ranges
         if self.inputs != LATENT and gate_ranges is None:
             raise ValueError("policies on more than the latent need the gate_pose ranges")
-        self.generator = torch.Generator().manual_seed(seed)
+        self.reseed(seed)
 
-    def reseed(self, seed: int) -> None:
-        self.generator.manual_seed(seed)
+    def reseed(self, seed: int | Sequence[int]) -> None:
+        """One seed: one stream for every batch. Several: one stream per batch row (the
+        flights of a fleet), so that a flight draws the same samples whichever rows fly
+        beside it."""
+        seeds = list(seed) if isinstance(seed, Sequence) else [seed]
+        self.generators = [torch.Generator().manual_seed(s) for s in seeds]
 
     def latent_samples(self, mu: torch.Tensor, logvar: torch.Tensor) -> torch.Tensor:
         """(N, B, d) draws from q(z|x)."""
-        noise = torch.randn((self.samples, *mu.shape), generator=self.generator)
+        if len(self.generators) == 1:
+            noise = torch.randn((self.samples, *mu.shape), generator=self.generators[0])
+        elif len(self.generators) == mu.shape[0]:
+            rows = [
+                torch.randn((self.samples, *mu.shape[1:]), generator=g) for g in self.generators
+            ]
+            noise = torch.stack(rows, dim=1)
+        else:
+            raise ValueError(
+                f"{len(self.generators)} sample streams for a batch of {mu.shape[0]}: reseed "
+                "with one seed, or one per row"
+            )
         return mu + noise * (0.5 * logvar).exp()
 
     def latent_points(self, mu: torch.Tensor, logvar: torch.Tensor):

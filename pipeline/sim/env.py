@@ -10,11 +10,14 @@ time limit.
 
 A reset draws a track: pass `track_seed` (and `episode_seed`, for the motor noise) in the reset
 tensordict for seeded evaluation; otherwise both come from the environment's own generator.
+
+`RacingFleet` flies several such environments in lockstep as one of batch size [K], so that
+one policy call serves K flights.
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -97,43 +100,107 @@ class DroneRacingEnv(EnvBase):
         return int(self.rng.integers(2**31))
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
-        track_seed = self._seed_from(tensordict, "track_seed")
-        episode_seed = self._seed_from(tensordict, "episode_seed")
+        seeds = (self._seed_from(tensordict, key) for key in ("track_seed", "episode_seed"))
+        return TensorDict(self.reset_entries(*seeds), batch_size=self.batch_size)
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        action = tensordict["action"].detach().cpu().numpy()
+        return TensorDict(self.step_entries(action), batch_size=self.batch_size)
+
+    def reset_entries(self, track_seed: int, episode_seed: int) -> dict[str, torch.Tensor]:
+        """A reset's observation and flags, as tensors (a fleet stacks those of its rows)."""
         self.track = build_track(self.cfg, self.radius_noise, self.height_noise, track_seed)
         state = self.world.reset(self.track, self.laps, seed=episode_seed)
         self.expert.reset(self.track, state.position)
         flags = torch.zeros(1, dtype=torch.bool)
-        return TensorDict(
-            {
-                **self._observe(state),
-                "done": flags,
-                "terminated": flags.clone(),
-                "truncated": flags.clone(),
-            },
-            batch_size=self.batch_size,
-        )
+        return {
+            **self._observe(state),
+            "done": flags,
+            "terminated": flags.clone(),
+            "truncated": flags.clone(),
+        }
 
-    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
-        action = tensordict["action"].detach().cpu().numpy().astype(np.float64)
-        result = self.world.step(action)
+    def step_entries(self, action: np.ndarray) -> dict[str, torch.Tensor]:
+        """One policy step of `action`: the next observation, reward and flags, as tensors."""
+        result = self.world.step(action.astype(np.float64))
         state = self.world.state()
         terminated = torch.tensor([result.terminated])
         truncated = torch.tensor([result.truncated])
-        return TensorDict(
-            {
-                **self._observe(state, result.ending),
-                "reward": torch.tensor([float(result.gates_passed)], dtype=torch.float32),
-                "done": terminated | truncated,
-                "terminated": terminated,
-                "truncated": truncated,
-            },
-            batch_size=self.batch_size,
-        )
+        return {
+            **self._observe(state, result.ending),
+            "reward": torch.tensor([float(result.gates_passed)], dtype=torch.float32),
+            "done": terminated | truncated,
+            "terminated": terminated,
+            "truncated": truncated,
+        }
 
     def close(self, *, raise_if_closed: bool = True) -> None:
         if hasattr(self, "world"):
             self.world.close()
             del self.world
+        super().close(raise_if_closed=raise_if_closed)
+
+
+class RacingFleet(EnvBase):
+    """K racing environments stepped in lockstep as one TorchRL environment of batch size [K].
+
+    Why: a policy call costs about as much as PyFlyt's physics per step, and most of it is
+    per call, not per frame (the encoder on 8 frames takes 0.5 ms a frame against 0.85 ms
+    alone); one call for K flights takes the policy, and TorchRL's own step, off each flight's
+    critical path. Every row keeps its own world, track and seeds, so a row flies exactly
+    what its environment flies alone under the same commands. A row that has ended stays
+    frozen while the others fly on (TorchRL's partial steps: the `_step` mask that
+    `rollout(break_when_all_done=True)` writes), so its world is not stepped past its end.
+    The fleet borrows its environments: closing it leaves them open for the next fleet.
+    """
+
+    def __init__(self, envs: Sequence[DroneRacingEnv]):
+        if not envs:
+            raise ValueError("a fleet needs at least one environment")
+        super().__init__(device=envs[0].device, batch_size=torch.Size([len(envs)]))
+        self.envs = list(envs)
+        first = self.envs[0]
+        self.cfg = first.cfg
+        self.observation_spec = first.observation_spec.expand(self.batch_size)
+        self.action_spec = first.action_spec.expand(*self.batch_size, *first.action_spec.shape)
+        self.reward_spec = first.reward_spec.expand(*self.batch_size, *first.reward_spec.shape)
+        self.done_spec = first.done_spec.expand(self.batch_size)
+        self._last: list[dict[str, torch.Tensor]] = []  # each row's latest entries
+
+    def set_noise(self, radius_noise: float, height_noise: float) -> None:
+        """The noise level of every row's next track."""
+        validate_noise(radius_noise, height_noise)
+        for env in self.envs:
+            env.radius_noise, env.height_noise = radius_noise, height_noise
+
+    def _set_seed(self, seed: int | None) -> None:
+        for k, env in enumerate(self.envs):
+            env._set_seed(None if seed is None else seed + k)
+
+    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
+        self._last = []
+        for k, env in enumerate(self.envs):
+            row = None if tensordict is None else tensordict[k]
+            seeds = (env._seed_from(row, key) for key in ("track_seed", "episode_seed"))
+            self._last.append(env.reset_entries(*seeds))
+        return self._stacked()
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        stepping = tensordict.get("_step", None)
+        actions = tensordict["action"].detach().cpu().numpy()
+        for k, env in enumerate(self.envs):
+            if stepping is None or bool(stepping[k]):
+                self._last[k] = env.step_entries(actions[k])
+        return self._stacked()
+
+    def _stacked(self) -> TensorDict:
+        """The rows' latest entries, stacked key by key (cheaper than stacking tensordicts)."""
+        keys = self._last[0].keys()
+        entries = {key: torch.stack([row[key] for row in self._last]) for key in keys}
+        return TensorDict(entries, batch_size=self.batch_size)
+
+    def close(self, *, raise_if_closed: bool = True) -> None:
+        self.envs = []
         super().close(raise_if_closed=raise_if_closed)
 
 
