@@ -1,5 +1,6 @@
 """`make eval` at smoke scale on real smoke checkpoints, and its MLflow layout."""
 
+from dataclasses import replace
 from types import SimpleNamespace
 
 import mlflow
@@ -171,7 +172,7 @@ def test_fleets_of_two_fly_the_jobs_in_order_and_the_expert_as_alone(smoke_model
     """The trained smoke ensemble and the expert on two tracks, fleets of 1 and of 2: the
     same jobs in the same order, the expert's flights identical; a learned
     flight in a fleet follows its lone flight (the batched encoder differs in the last
-    float bits only) and carries its uncertainty series."""
+    float bits only) and carries its uncertainty series; each row records its own frames."""
     import torch
 
     from pipeline.config import as_dict
@@ -182,6 +183,7 @@ def test_fleets_of_two_fly_the_jobs_in_order_and_the_expert_as_alone(smoke_model
     with tracking_uri(smoke_models["uri"]):
         encoder, heads, _ = closed_loop.load_trained(cfg, specs)
     jobs = closed_loop.make_jobs(list(cfg.eval.models), [[1.5, 2.5]], 2, 1, cfg.eval.seed)
+    jobs = [replace(job, record=True) for job in jobs]  # DAgger's visited frames too
     flown, threads = {}, torch.get_num_threads()
     for size in (1, 2):
         plain = as_dict(load_config([*smoke_models["overrides"], models, f"eval.fleet={size}"]))
@@ -200,6 +202,8 @@ def test_fleets_of_two_fly_the_jobs_in_order_and_the_expert_as_alone(smoke_model
         else:
             np.testing.assert_allclose(a[:20], b[:20], atol=1e-4)
             assert together.series is not None and len(together.series["time"]) == len(b) - 1
+        assert together.frames is not None and len(together.frames["images"]) == len(b) - 1
+        assert np.allclose(together.frames["state"][:, :3], b[:-1])
 
 
 @pytest.mark.parametrize(
