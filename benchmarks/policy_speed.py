@@ -5,7 +5,7 @@ from __future__ import annotations
 import statistics
 import time
 from collections import defaultdict
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 
 import numpy as np
@@ -13,7 +13,7 @@ import torch
 from omegaconf import DictConfig
 from tensordict.nn import TensorDictModule
 
-from benchmarks.timing import median_ratio, median_us, take_turns
+from benchmarks.timing import median_ratio, median_seconds, median_us, take_turns
 from pipeline import closed_loop
 from pipeline.config import as_dict
 from pipeline.data.normalisation import RangeNormaliser
@@ -50,6 +50,33 @@ def naive_head(head: PolicyEnsemble, z: torch.Tensor, members: int):
     return mixture_moments(torch.stack(mu_pi), torch.stack(var_pi))
 
 
+def pool_variants(encoder: CMVAE) -> dict[str, float]:
+    """The encoder on one frame and on a fleet's eight, with its channels-last max-pool and with
+    the stock `nn.MaxPool2d` (identical values), taking turns."""
+    images = {b: torch.rand(b, 3, 64, 64) * 2 - 1 for b in (1, 8)}
+    ours, stock = encoder.encoder.features[1], torch.nn.MaxPool2d(2)
+
+    def encode_with(pool: torch.nn.Module, batch: int) -> Callable[[], float]:
+        def timed() -> float:
+            encoder.encoder.features[1] = pool
+            return median_seconds(lambda: encoder.encode(images[batch]), 200, warmup=10)
+
+        return timed
+
+    out = {}
+    try:
+        for b in images:
+            walls = take_turns({"ours": encode_with(ours, b), "stock": encode_with(stock, b)}, 3)
+            out[f"encoder_b{b}_us"] = 1e6 * statistics.median(walls["ours"])
+            out[f"encoder_b{b}_stock_pool_us"] = 1e6 * statistics.median(walls["stock"])
+            out[f"encoder_b{b}_stock_pool_vs_channels_last"] = median_ratio(
+                walls["stock"], walls["ours"]
+            )
+    finally:
+        encoder.encoder.features[1] = ours
+    return out
+
+
 def latency(plain: dict) -> dict[str, float]:
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
@@ -76,6 +103,7 @@ def latency(plain: dict) -> dict[str, float]:
             mu, logvar = encoder.encode(x.permute(0, 3, 1, 2))
             z = policies[5].latent_samples(mu, logvar)[:, 0]  # (5, d)
             out["encoder_us"] = median_us(lambda: encoder.encode(x.permute(0, 3, 1, 2)))
+            out.update(pool_variants(encoder))
             out["head_batched_ui5_us"] = median_us(
                 lambda: mixture_moments(
                     *(t.reshape(5, 5, 1, 4).transpose(0, 1) for t in ensemble(z, 5))

@@ -11,7 +11,7 @@ import lightning as L
 import torch
 from torch.utils.data import DataLoader, TensorDataset
 
-from benchmarks.timing import median_ms
+from benchmarks.timing import median_ms, median_ratio, take_turns
 from pipeline.models import training
 from pipeline.models.cmvae import CMVAE
 from pipeline.models.policies import PolicyEnsemble, bc_mlp, gaussian_nll
@@ -112,9 +112,9 @@ def ensemble(members: int = 5, batch: int = 64) -> dict[str, float]:
     torch.manual_seed(0)
     z, target = torch.randn(batch, 10), torch.randn(batch, 4)
     vectorised = PolicyEnsemble(members, 10, [256, 16], 4, 1e-4)
-    opt = torch.optim.Adam(vectorised.parameters(), 1e-3)  # as PolicyModule trains
+    opt = training.adam(vectorised.parameters(), 1e-3)  # as PolicyModule trains
     separate = [bc_mlp(10, [256, 16], 8) for _ in range(members)]
-    opts = [torch.optim.Adam(m.parameters(), 1e-3) for m in separate]
+    opts = [training.adam(m.parameters(), 1e-3) for m in separate]
 
     def step_vectorised():
         mean, var = vectorised(z)
@@ -144,12 +144,14 @@ def ensemble(members: int = 5, batch: int = 64) -> dict[str, float]:
     def latents_cached():
         return mu + torch.randn_like(mu) * (0.5 * logvar).exp()
 
-    v, loop = median_ms(step_vectorised), median_ms(step_loop)
+    steps = take_turns(
+        {"vectorised": lambda: median_ms(step_vectorised), "loop": lambda: median_ms(step_loop)}, 5
+    )
     enc, cached = median_ms(latents_encoded, 20), median_ms(latents_cached)
     return {
-        "ensemble_step_vectorised_ms": v,
-        "ensemble_step_loop_ms": loop,
-        "ensemble_vectorised_speedup": loop / v,
+        "ensemble_step_vectorised_ms": statistics.median(steps["vectorised"]),
+        "ensemble_step_loop_ms": statistics.median(steps["loop"]),
+        "ensemble_vectorised_speedup": median_ratio(steps["loop"], steps["vectorised"]),
         "latents_encode_per_batch_ms": enc,
         "latents_cached_per_batch_ms": cached,
         "latents_cached_speedup": enc / cached,

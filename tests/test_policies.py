@@ -12,6 +12,7 @@ from pipeline.errors import StageInputError
 from pipeline.models.cmvae import CMVAE
 from pipeline.models.policies import PolicyEnsemble, gaussian_nll
 from pipeline.models.policy_training import encode_dataset
+from pipeline.models.training import adam
 from pipeline.stages import train_ensemble
 from tests.conftest import dataset_inputs, tracking_uri
 
@@ -51,6 +52,31 @@ def test_vectorised_ensemble_equals_separate_members():
         for layer, linear in zip([*ensemble.hidden, ensemble.head], member[::2]):
             torch.testing.assert_close(layer.weight.grad[m], linear.weight.grad.T)
             torch.testing.assert_close(layer.bias.grad[m, 0], linear.bias.grad)
+
+
+@pytest.mark.parametrize("model", ["ensemble", "cmvae"])
+def test_the_trainings_adam_is_the_per_tensor_adam_bit_for_bit(model):
+    """`adam` (foreach) and torch's per-tensor loop give the same weights, so the faster update
+    changes no trained model and no flight."""
+    torch.manual_seed(0)
+    net = (
+        PolicyEnsemble(5, 10, [256, 16], 4, 1e-4)
+        if model == "ensemble"
+        else CMVAE(10, "light", "unconstrained")
+    )
+    twin = copy.deepcopy(net)
+    ours = adam(net.parameters(), 1e-3)
+    loop = torch.optim.Adam(twin.parameters(), 1e-3, foreach=False)
+    for step in range(5):
+        x = torch.randn(8, 10) if model == "ensemble" else torch.rand(8, 3, 64, 64) * 2 - 1
+        for each, opt in ((net, ours), (twin, loop)):
+            torch.manual_seed(step)  # the same z ~ q(z|x) for both
+            out = each(x)
+            loss = sum(o.square().mean() for o in (out if isinstance(out, tuple) else [out]))
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+    assert all(torch.equal(a, b) for a, b in zip(net.parameters(), twin.parameters(), strict=True))
 
 
 def test_nll_matches_torch():

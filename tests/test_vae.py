@@ -12,7 +12,7 @@ from pipeline.config import ConfigError, load_config
 from pipeline.data.schema import content_hash
 from pipeline.errors import StageInputError
 from pipeline.models import store
-from pipeline.models.cmvae import CMVAE, gaussian_kl, vae_loss
+from pipeline.models.cmvae import CMVAE, ChannelsLastMaxPool, gaussian_kl, vae_loss
 from pipeline.stages import train_vae
 from tests.conftest import dataset_inputs, tracking_uri
 
@@ -22,6 +22,27 @@ def test_kl_matches_torch_distributions():
     mu, logvar = torch.randn(64, 10), torch.randn(64, 10)
     expected = kl_divergence(Normal(mu, (0.5 * logvar).exp()), Normal(0.0, 1.0))
     torch.testing.assert_close(gaussian_kl(mu, logvar), expected)
+
+
+@pytest.mark.parametrize("layout", [torch.contiguous_format, torch.channels_last])
+def test_the_channels_last_pool_is_the_stock_pool_bit_for_bit(layout):
+    """Values, gradients (ties included: rounded inputs tie often) and the layout handed on."""
+    torch.manual_seed(0)
+    x = (torch.randn(8, 32, 32, 32) * 2).round().contiguous(memory_format=layout)
+    stock_in, ours_in = x.clone().requires_grad_(), x.clone().requires_grad_()
+    stock, ours = torch.nn.MaxPool2d(2)(stock_in), ChannelsLastMaxPool(2)(ours_in)
+    grad = torch.randn_like(stock)
+    (stock * grad).sum().backward()
+    (ours * grad).sum().backward()
+    assert torch.equal(ours, stock) and torch.equal(ours_in.grad, stock_in.grad)
+    assert ours.is_contiguous(memory_format=layout)
+    model = CMVAE(10, "light", "unconstrained").eval()
+    images = torch.rand(5, 3, 64, 64) * 2 - 1
+    with torch.no_grad():
+        ours_mu, _ = model.encode(images)
+        model.encoder.features[1] = torch.nn.MaxPool2d(2)
+        stock_mu, _ = model.encode(images)
+    assert torch.equal(ours_mu, stock_mu)
 
 
 @pytest.mark.parametrize("decoder", ["light", "reference"])

@@ -47,6 +47,25 @@ class ResidualBlock(nn.Module):
         return self.main(x) + self.skip(x)
 
 
+class ChannelsLastMaxPool(nn.MaxPool2d):
+    """`nn.MaxPool2d` computed in channels-last memory on the CPU, returned in the input's layout.
+
+    Why: torch's CPU max-pool kernel for contiguous (NCHW) tensors is about 10x slower than its
+    channels-last kernel at the encoder's sizes (8 x 32 x 32 x 32: 1.2 ms against 0.11 ms; it
+    was 40% of a batch-8 encoding), and inference feeds NCHW images. With both copies it is
+    still 3.6x faster (`make bench`, `encoder_pool_stock_vs_channels_last`). A maximum is
+    exact and both kernels take the first maximum of a window, so values and gradients are
+    the stock layer's bit for bit (tests/test_cmvae.py) and every flight stays the same.
+    """
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if x.device.type != "cpu" or x.dim() != 4:
+            return super().forward(x)
+        if x.is_contiguous(memory_format=torch.channels_last):
+            return super().forward(x)
+        return super().forward(x.contiguous(memory_format=torch.channels_last)).contiguous()
+
+
 class DronetEncoder(nn.Module):
     """64x64x3 -> 2 * latent_dim (means, then log-variances)."""
 
@@ -54,7 +73,7 @@ class DronetEncoder(nn.Module):
         super().__init__()
         self.features = nn.Sequential(
             nn.Conv2d(3, 32, 5, stride=2, padding=2),  # 32x32
-            nn.MaxPool2d(2),  # 16x16
+            ChannelsLastMaxPool(2),  # 16x16
             ResidualBlock(32, 32),  # 8x8
             ResidualBlock(32, 64),  # 4x4
             ResidualBlock(64, 128),  # 2x2

@@ -17,6 +17,7 @@ from torch.nn import functional as F
 from pipeline.choices import PolicyKind, values
 from pipeline.models.mixture import mixture_nll
 from pipeline.models.policies import PolicyEnsemble, bc_mlp, gaussian_nll
+from pipeline.models.training import adam
 
 POLICY_KINDS = values(PolicyKind)
 
@@ -84,4 +85,4 @@ class PolicyModule(L.LightningModule):
         self.log_dict(metrics, on_epoch=True, batch_size=len(z))
 
     def configure_optimizers(self):
-        return torch.optim.Adam(self.parameters(), lr=self.lr)
+        return adam(self.parameters(), self.lr)

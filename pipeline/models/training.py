@@ -63,6 +63,17 @@ class Throughput(L.Callback):
 RUN_FILE = "mlflow_run_id"  # beside a training's checkpoints: the run they belong to
 
 
+def adam(params, lr: float) -> torch.optim.Adam:
+    """The optimiser of both trainings: Adam with its multi-tensor (`foreach`) update.
+
+    On the CPU torch defaults to the per-tensor loop; the foreach update does the same
+    arithmetic in fewer, larger calls (bit for bit the same weights, tests/test_policies.py)
+    and takes about 8% off the ensemble's training step (`make bench`). The fused kernel is
+    faster still but rounds differently, and the policies' closed-loop results proved
+    sensitive to that (README, "Previous version: policy flights with height noise 1")."""
+    return torch.optim.Adam(params, lr=lr, foreach=True)
+
+
 def auto_precision(requested: str) -> str:
     """bf16-mixed where the hardware has bf16 (AMX / AVX512-BF16 CPUs, recent GPUs), else fp32."""
     if requested != "auto":

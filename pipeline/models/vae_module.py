@@ -11,6 +11,7 @@ import torch
 from pipeline.data.dataset import images_to_tensor
 from pipeline.data.normalisation import RangeNormaliser, normalised_attitude, physical_attitude
 from pipeline.models.cmvae import CMVAE, vae_loss
+from pipeline.models.training import adam
 from pipeline.sim.geometry import GATE_POSE_FIELDS
 
 
@@ -101,4 +102,4 @@ class CMVAEModule(L.LightningModule):
         self.log_dict(metrics, prog_bar=False, on_step=False, on_epoch=True, batch_size=len(x))
 
     def configure_optimizers(self):
-        return torch.optim.Adam(self.parameters(), lr=self.lr)
+        return adam(self.parameters(), self.lr)
