@@ -56,7 +56,11 @@ def run(plain: dict[str, Any], flights: int = 12, units: int = 400, repeats: int
         begin = time.perf_counter()
         pools[name] = stack.enter_context(
             executor.worker_pool(
-                settings[kind], workers, closed_loop.init_worker, (settings[kind], None, {}, {})
+                settings[kind],
+                workers,
+                closed_loop.init_worker,
+                (settings[kind], None, {}, {}),
+                closed_loop.close_worker,
             )
         )
         for _ in pools[name].imap(closed_loop.run_fleet, closed_loop.fleets(warmup, 1)):

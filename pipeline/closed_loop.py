@@ -185,6 +185,13 @@ def init_worker(
     _WORKER["policies"] = policies
 
 
+def close_worker() -> None:
+    """Closes this process's worlds and forgets its models (the inline pool's end)."""
+    for env in _WORKER.get("envs", []):
+        env.close()
+    _WORKER.clear()
+
+
 @dataclass(frozen=True)
 class FlightResult:
     """One flown job: the flight, its uncertainty (mean stds; per-step series for learned
@@ -287,7 +294,7 @@ def run_jobs(
     order = {job: index for index, job in enumerate(jobs)}
     waiting: dict[int, FlightResult] = {}
     following = 0  # index of the next result to yield
-    with executor.worker_pool(plain, workers, init_worker, init_args) as pool:
+    with executor.worker_pool(plain, workers, init_worker, init_args, close_worker) as pool:
         for node, results in pool.imap(run_fleet, fleets(jobs, plain["eval"]["fleet"])):
             waiting.update({order[r.job]: replace(r, node=node) for r in results})
             while following in waiting:

@@ -136,11 +136,18 @@ class _Ray:
 
 @contextmanager
 def worker_pool(
-    settings: Mapping[str, Any], workers: int, init: Callable[..., None], init_args: tuple
+    settings: Mapping[str, Any],
+    workers: int,
+    init: Callable[..., None],
+    init_args: tuple,
+    close: Callable[[], None] | None = None,
 ) -> Iterator[_Inline | _Processes | _Ray]:
     """A pool whose `imap(fn, units)` yields (node, fn(unit)) in the order of `units`.
 
     `settings` is the config's root (plain or DictConfig): `executor` and `ray.address`.
+    `close` releases what `init` built (worlds, pybullet clients); a worker process releases
+    it when it exits, the inline pool calls it here when the pool ends, so a stage that runs
+    inline leaves no world behind in its process.
     """
     executor = Executor(settings["executor"])
     pool: _Inline | _Processes | _Ray
@@ -156,3 +163,5 @@ def worker_pool(
     finally:
         if not isinstance(pool, _Inline):
             pool.close()
+        elif close is not None:
+            close()

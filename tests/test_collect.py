@@ -16,6 +16,7 @@ from torch.utils.data import DataLoader
 
 from pipeline import locking
 from pipeline.config import ConfigError, load_config
+from pipeline.data import units
 from pipeline.data.dataset import RacingDataset
 from pipeline.data.schema import content_hash, open_dataset, verify
 from pipeline.errors import BusyError
@@ -101,6 +102,7 @@ def test_same_seed_same_bytes_whatever_the_workers(smoke_data, tmp_path, mlflow_
     """A second collection in one process gives identical data; a changed seed does not."""
     again = collect.main(["scale=smoke", f"paths.datasets={tmp_path / 'a'}", "collect.workers=1"])
     assert set(again) == set(smoke_data["paths"])  # perception, policy and the held-out sets
+    assert not units._WORKER, "the inline pool left its world open"
     for name, path in again.items():
         assert content_hash(path) == content_hash(smoke_data["paths"][name])
     other = collect.main(

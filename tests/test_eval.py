@@ -190,10 +190,8 @@ def test_fleets_of_two_fly_the_jobs_in_order_and_the_expert_as_alone(smoke_model
         try:  # one worker: inline, in this process
             flown[size] = list(closed_loop.run_jobs(plain, jobs, 1, encoder, heads, specs))
         finally:
-            for env in closed_loop._WORKER.pop("envs", []):
-                env.close()
-            closed_loop._WORKER.clear()
             torch.set_num_threads(threads)
+        assert not closed_loop._WORKER, "the inline pool left its worlds open"
     assert [r.job for r in flown[1]] == [r.job for r in flown[2]] == jobs
     for alone, together in zip(flown[1], flown[2]):
         a, b = alone.flight.positions, together.flight.positions
@@ -242,6 +240,4 @@ def test_a_bc_flies_on_the_latent_it_trained_on_whatever_the_run_says(trained, f
     try:
         assert closed_loop._WORKER["policies"][("BC", 0)][0].propagation == flown
     finally:
-        for env in closed_loop._WORKER["envs"]:
-            env.close()
-        closed_loop._WORKER.clear()
+        closed_loop.close_worker()

@@ -29,6 +29,13 @@ def init_worker(cfg: Mapping[str, Any]) -> None:
     _WORKER["expert"] = build_expert(cfg)
 
 
+def close_worker() -> None:
+    """Closes this process's world (the inline pool's end)."""
+    if "world" in _WORKER:
+        _WORKER["world"].close()
+    _WORKER.clear()
+
+
 def _world() -> RacingWorld:
     if "world" not in _WORKER:
         raise RuntimeError("init_worker(cfg) must run in this process first")

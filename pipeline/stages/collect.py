@@ -223,7 +223,7 @@ def collect_targets(
     log: list[UnitRow] = []
     workers = plain["collect"]["workers"]
     pool_or_none = (
-        executor.worker_pool(plain, workers, units.init_worker, (plain,))
+        executor.worker_pool(plain, workers, units.init_worker, (plain,), units.close_worker)
         if todo
         else contextlib.nullcontext()  # every file reused: no world to build
     )
