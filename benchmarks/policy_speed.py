@@ -179,7 +179,7 @@ def parts_alone_s(
 
 
 # The timed flights: alone in turn, then all at once as one fleet. Eight, because the encoder
-# amortises its per-call cost from about four frames a call on (0.5 ms a frame at 8, 0.85 alone).
+# amortises its per-call cost from about four frames a call on (0.33 ms a frame at 8, 0.8 alone).
 SEEDS = tuple(range(1, 9))
 
 

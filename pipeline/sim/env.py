@@ -145,8 +145,8 @@ class RacingFleet(EnvBase):
     """K racing environments stepped in lockstep as one TorchRL environment of batch size [K].
 
     Why: a policy call costs about as much as PyFlyt's physics per step, and most of it is
-    per call, not per frame (the encoder on 8 frames takes 0.5 ms a frame against 0.85 ms
-    alone); one call for K flights takes the policy, and TorchRL's own step, off each flight's
+    per call, not per frame (the encoder on 8 frames takes 0.33 ms a frame against 0.8 ms
+    alone, `make bench`'s `encoder_b8_us`); one call for K flights takes the policy, and TorchRL's own step, off each flight's
     critical path. Every row keeps its own world, track and seeds, so a row flies exactly
     what its environment flies alone under the same commands. A row that has ended stays
     frozen while the others fly on (TorchRL's partial steps: the `_step` mask that
