@@ -147,8 +147,9 @@ class RacingFleet(EnvBase):
     Why: a policy call costs about as much as PyFlyt's physics per step, and most of it is
     per call, not per frame (the encoder on 8 frames takes 0.33 ms a frame against 0.8 ms
     alone, `make bench`'s `encoder_b8_us`); one call for K flights takes the policy, and
-    TorchRL's own step, off each flight's critical path. Every row keeps its own world, track and seeds, so a row flies exactly
-    what its environment flies alone under the same commands. A row that has ended stays
+    TorchRL's own step, off each flight's critical path. Every row keeps its own world,
+    track and seeds, so a row flies exactly what its environment flies alone under the same
+    commands. A row that has ended stays
     frozen while the others fly on (TorchRL's partial steps: the `_step` mask that
     `rollout(break_when_all_done=True)` writes), so its world is not stepped past its end.
     The fleet borrows its environments: closing it leaves them open for the next fleet.
