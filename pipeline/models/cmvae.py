@@ -52,10 +52,11 @@ class ChannelsLastMaxPool(nn.MaxPool2d):
 
     Why: torch's CPU max-pool kernel for contiguous (NCHW) tensors is about 10x slower than its
     channels-last kernel at the encoder's sizes (8 x 32 x 32 x 32: 1.2 ms against 0.11 ms; it
-    was 40% of a batch-8 encoding), and inference feeds NCHW images. With both copies it is
-    still 3.6x faster (`make bench`, `encoder_pool_stock_vs_channels_last`). A maximum is
-    exact and both kernels take the first maximum of a window, so values and gradients are
-    the stock layer's bit for bit (tests/test_cmvae.py) and every flight stays the same.
+    was 40% of a batch-8 encoding), and inference feeds NCHW images. With both copies the pool
+    is still 3.6x faster, the whole encoder 1.14x on one frame and 1.36x on eight (`make
+    bench`: `encoder_b1_stock_pool_vs_channels_last`, `encoder_b8_...`). A maximum is exact
+    and both kernels take the first maximum of a window, so values and gradients are the
+    stock layer's bit for bit (tests/test_vae.py) and every flight stays the same.
     """
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
