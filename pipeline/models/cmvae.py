@@ -60,9 +60,8 @@ class ChannelsLastMaxPool(nn.MaxPool2d):
     """
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        if x.device.type != "cpu" or x.dim() != 4:
-            return super().forward(x)
-        if x.is_contiguous(memory_format=torch.channels_last):
+        stock = x.device.type != "cpu" or x.dim() != 4
+        if stock or x.is_contiguous(memory_format=torch.channels_last):
             return super().forward(x)
         return super().forward(x.contiguous(memory_format=torch.channels_last)).contiguous()
 
