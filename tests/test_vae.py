@@ -114,6 +114,13 @@ def test_training_run(smoke_models):
     # vae.flight_frames: the perception set and the expert flights both feed the CM-VAE
     assert run.data.params["lineage.policy_hash"] == content_hash(smoke_models["paths"]["policy"])
     assert 0.0 < run.data.metrics["heldout-1-2_in_view_fraction"] <= 1.0
+    # the gate frame wholly, partly or not at all in the picture: shares of every frame
+    shares = [
+        run.data.metrics[f"heldout-1-2{s}_fraction"]
+        for s in ("_whole_gate", "_gate_partly", "_gate_unseen")
+    ]
+    assert shares[0] > 0.0 and sum(shares) == pytest.approx(1.0, abs=1e-6)
+    assert "heldout-1-2_gate_mae_r_whole_gate" in run.data.metrics
     # r per band of true distance (vae.distance_bands_m): the bands hold every frame
     bands = ["0-1m", "1-2m", "2-4m", "4-6m", "6-20m"]
     fractions = [run.data.metrics[f"heldout-1-2_fraction_{band}"] for band in bands]

@@ -159,3 +159,62 @@ def test_the_hidden_vehicle_was_never_in_view(world):
         if result.ending is not None:
             break
     assert result.ending is Ending.FINISHED and frames > 300
+
+
+def test_gate_frame_in_picture_agrees_with_the_rendered_segmentation(world):
+    """`gate_frame_in_picture`, computed from the labels alone, against the pixels pybullet's
+    segmentation mask gives the next gate, on random poses from 0.1 to 2 m before it: none of
+    the frame in the picture means no pixel of it, a partly drawn frame reaches the border, and
+    a wholly drawn one (nearly always) does not."""
+    import math
+
+    import pybullet as p
+
+    from pipeline.sim.geometry import gate_frame_in_picture, relative_gate_pose
+
+    w, plain = world
+    w.reset(build_track(plain, 0.0, 0.0, seed=0), laps=1, seed=0)
+    gate, camera = w.judge.next_gate, w.camera.cfg
+    gate_id = w.gate_ids[next(i for i, g in enumerate(w.track.gates) if g is gate)]
+    normal = np.array([math.cos(gate.yaw), math.sin(gate.yaw), 0.0])
+    lateral = np.array([-normal[1], normal[0], 0.0])
+    rng = np.random.default_rng(0)
+    fractions, pixels, at_border = [], [], []
+    for i in range(120):
+        ahead = rng.uniform(0.1, 0.7) if i % 2 else rng.uniform(0.7, 3.0)  # half of them close
+        position = (
+            gate.centre
+            - ahead * normal
+            + min(ahead, 1.0) * rng.uniform(-0.9, 0.9) * lateral
+            + [0.0, 0.0, min(ahead, 1.0) * rng.uniform(-0.7, 0.7)]
+        )
+        rpy = np.array([*rng.uniform(-0.3, 0.3, 2), gate.yaw + rng.uniform(-0.7, 0.7)])
+        pose = relative_gate_pose(position, rpy, gate.centre, gate.yaw)
+        fractions.append(
+            gate_frame_in_picture(
+                pose,
+                rpy[:2],
+                plain["track"]["gate"]["opening"],
+                plain["track"]["gate"]["bar"],
+                math.radians(camera.fov_deg),
+                camera.width / camera.height,
+                camera.forward_offset,
+            )[0]
+        )
+        *_, segmentation = w.aviary.getCameraImage(
+            width=camera.width,
+            height=camera.height,
+            viewMatrix=w.camera.view_matrix(position, rpy),
+            projectionMatrix=w.camera.projection,
+            renderer=p.ER_TINY_RENDERER,
+        )
+        mine = np.asarray(segmentation).reshape(camera.height, camera.width) == gate_id
+        pixels.append(mine.sum())
+        at_border.append(mine[[0, -1]].any() or mine[:, [0, -1]].any())
+    f, n, border = np.array(fractions), np.array(pixels), np.array(at_border)
+    none, part, whole = f == 0, (f > 0) & (f < 1), f == 1
+    assert none.sum() >= 5 and part.sum() >= 20 and whole.sum() >= 20
+    assert (n[none] == 0).mean() >= 0.9
+    assert (n[f >= 0.05] > 0).all()
+    assert border[part & (n > 0)].all()
+    assert (~border[whole]).mean() >= 0.9

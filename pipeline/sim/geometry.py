@@ -72,3 +72,63 @@ def gate_in_view(gate_pose: np.ndarray, fov_rad: float, fraction: float) -> bool
     _, theta, psi, _ = gate_pose
     half = 0.5 * fov_rad * fraction
     return abs(theta) <= half and abs(psi - 0.5 * math.pi) <= half
+
+
+def gate_frame_in_picture(
+    gate_pose: np.ndarray,
+    tilt: np.ndarray,
+    opening: float,
+    bar: float,
+    fov_rad: float,
+    aspect: float = 1.0,
+    forward_offset: float = 0.0,
+    grid: int = 32,
+) -> np.ndarray:
+    """Fraction of the next gate's frame inside the camera's picture, per frame: 1 when the
+    whole frame is drawn, 0 when none of it is.
+
+    Why: a frame in which the gate is not drawn carries no information about its pose (close
+    to a gate its bars leave a 90 deg picture and only the view through the opening remains),
+    so perception errors are reported on frames split by this fraction. Computed from the
+    labels alone, without rendering: `gate_pose` (N, 4) as in `relative_gate_pose`, `tilt`
+    (N, 2) the body's roll and pitch (rad). The gate is upright; its bars (square cross-section
+    `bar`, as `RacingWorld` builds them) are sampled on a `grid` x `grid` lattice of the square
+    around the opening, edges included, in three layers through their depth, so that the inner
+    faces seen from inside the opening count; occlusion by other gates is left out. The camera
+    looks along body x from `forward_offset` ahead of the body centre; `fov_rad` is its
+    vertical field of view and `aspect` its width over height, as pybullet's
+    computeProjectionMatrixFOV takes them.
+    """
+    gate_pose = np.asarray(gate_pose, dtype=np.float64).reshape(-1, 4)
+    tilt = np.asarray(tilt, dtype=np.float64).reshape(-1, 2)
+    r, theta, psi, phi = gate_pose.T
+    centre = r[:, None] * np.stack(
+        [np.sin(psi) * np.cos(theta), np.sin(psi) * np.sin(theta), np.cos(psi)], axis=1
+    )
+    # the gate's normal, lateral and vertical axes: heading frame -> body frame (R_tilt^T v)
+    zero, one = np.zeros_like(phi), np.ones_like(phi)
+    axes = np.stack(
+        [
+            np.stack([np.cos(phi), np.sin(phi), zero], axis=1),
+            np.stack([-np.sin(phi), np.cos(phi), zero], axis=1),
+            np.stack([zero, zero, one], axis=1),
+        ],
+        axis=1,
+    )  # (N, 3 axes, 3)
+    to_body = np.stack([rotation_matrix(roll, pitch, 0.0).T for roll, pitch in tilt])
+    axes_body = np.einsum("nij,naj->nai", to_body, axes)
+    half_outer = 0.5 * opening + bar
+    edges = [-0.5 * opening, 0.5 * opening]  # the lattice holds every edge of the bars
+    cells = np.union1d(np.linspace(-half_outer, half_outer, grid + 1), edges)
+    n, u, v = (a.ravel() for a in np.meshgrid([-0.5 * bar, 0.0, 0.5 * bar], cells, cells))
+    on_bar = np.maximum(np.abs(u), np.abs(v)) >= 0.5 * opening
+    lattice = np.stack([n[on_bar], u[on_bar], v[on_bar]], axis=1)  # (G, 3), gate frame
+    points = centre[:, None, :] + np.einsum("ga,nai->ngi", lattice, axes_body)  # (N, G, 3)
+    depth = points[..., 0] - forward_offset
+    half_height = math.tan(0.5 * fov_rad)
+    inside = (
+        (depth > 0.0)
+        & (np.abs(points[..., 1]) <= depth * half_height * aspect)
+        & (np.abs(points[..., 2]) <= depth * half_height)
+    )
+    return inside.mean(axis=1)

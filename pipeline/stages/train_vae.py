@@ -42,7 +42,7 @@ from pipeline.models.vae_module import (
     gate_pose_mae,
     predict_targets,
 )
-from pipeline.sim.geometry import GATE_POSE_FIELDS, gate_in_view
+from pipeline.sim.geometry import GATE_POSE_FIELDS, gate_frame_in_picture, gate_in_view
 
 
 def validate(cfg: DictConfig) -> list[tuple[Path, str]]:
@@ -183,8 +183,11 @@ def log_figures(model: CMVAE, data: InMemoryDataModule, gate_norm) -> None:
 def log_flight_frame_errors(cfg: DictConfig, model: CMVAE, gate_norm) -> None:
     """Gate-pose error on the frames met in flight, per labelled held-out level (never trained
     on): metrics `<set>_gate_mae_<field>` (m, deg), the same on the frames whose next gate is
-    inside `collect.perception.in_view` of the field of view (`..._in_view`) and the fraction
-    of such frames (`<set>_in_view_fraction`), the r error per band of true distance
+    inside `collect.perception.in_view` of the field of view (`..._in_view`), on those whose
+    gate frame is wholly in the picture (`..._whole_gate`), partly (`..._gate_partly`) and not
+    at all (`..._gate_unseen`: the image holds nothing of that gate), each with its share of the
+    frames (`<set>_<subset>_fraction`; `sim.geometry.gate_frame_in_picture`), the r error
+    per band of true distance
     (`vae.distance_bands_m`: `<set>_gate_mae_r_<low>-<high>m`, `<set>_fraction_<low>-<high>m`),
     and with `vae.decode_attitude` the roll and pitch error (`<set>_attitude_mae_<field>`)."""
     directory = project_path(cfg.paths.datasets)
@@ -204,14 +207,32 @@ def log_flight_frame_errors(cfg: DictConfig, model: CMVAE, gate_norm) -> None:
         in_view = torch.tensor(
             [gate_in_view(g, fov, cfg.collect.perception.in_view) for g in gate_pose.numpy()]
         )
-        subsets = {"": torch.ones(len(images), dtype=torch.bool), "_in_view": in_view}
+        in_picture = torch.from_numpy(
+            gate_frame_in_picture(
+                gate_pose.numpy(),
+                attitude.numpy(),
+                cfg.track.gate.opening,
+                cfg.track.gate.bar,
+                fov,
+                cfg.sim.camera.width / cfg.sim.camera.height,
+                cfg.sim.camera.forward_offset,
+            )
+        )
+        subsets = {
+            "_in_view": in_view,
+            "_whole_gate": in_picture == 1.0,
+            "_gate_partly": (in_picture > 0.0) & (in_picture < 1.0),
+            "_gate_unseen": in_picture == 0.0,
+        }
         metrics = {
             f"{name}_gate_mae_{field}{suffix}": float(error)
-            for suffix, rows in subsets.items()
+            for suffix, rows in {"": torch.ones(len(images), dtype=torch.bool), **subsets}.items()
             if rows.any()
             for field, error in gate_pose_mae(predicted[rows], gate_pose[rows], gate_norm).items()
         }
-        metrics[f"{name}_in_view_fraction"] = float(in_view.float().mean())
+        metrics.update(
+            {f"{name}{s}_fraction": float(rows.float().mean()) for s, rows in subsets.items()}
+        )
         distance = gate_pose[:, 0]
         for low, high in pairwise(edges):
             rows = (distance >= low) & (distance < high)
