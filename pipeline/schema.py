@@ -402,6 +402,7 @@ class Uncertainty:
 class Report:
     path: str = MISSING
     figures: str = MISSING
+    account: str = MISSING
 
 
 @dataclass

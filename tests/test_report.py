@@ -39,6 +39,7 @@ def test_report_holds_every_section_with_embedded_figures(built):
     page = built["html"]
     assert built["path"].exists() and not built["path"].with_name("report.html.tmp").exists()
     for title in (
+        "Why the learned policies failed on the noisy tracks, and what fixed it",
         "the paper&#x27;s Table 1",
         "Uncertainty along the flights",
         "Swept: policy.action",
@@ -71,6 +72,11 @@ def test_no_eval_run_names_make_eval(mlflow_store, tmp_path):
     with pytest.raises(StageInputError, match="run `make eval SCALE=smoke`"):
         report.main(["scale=smoke", f"report.path={tmp_path / 'r.html'}"])
     assert not (tmp_path / "r.html").exists()
+
+
+def test_a_missing_account_is_a_one_line_error_before_any_lookup(tmp_path):
+    with pytest.raises(StageInputError, match="report.account: no file"):
+        report.main(["scale=smoke", f"report.account={tmp_path / 'none.md'}"])
 
 
 NUMERIC = re.compile(r"^(gates_(mean|ci_low|ci_high).*|mean|ci_low|ci_high|p_value|crash_rate)$")

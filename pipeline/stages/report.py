@@ -1,6 +1,8 @@
 """`make report`: one self-contained HTML page of a scale's latest results, from MLflow.
 
-Everything comes from the store (no recomputation): the latest top-level eval run (Table 1
+At the top, the written account of why the policies failed and what fixed it
+(`report.account`, a Markdown file). Everything else comes from the store (no
+recomputation): the latest top-level eval run (Table 1
 beside the paper's, trajectories, uncertainty along the flights), the latest study of the
 paper's models and the latest of the oracle ladder, the latest sweep per swept
 key (samples, members, propagation, action rule, ...), the latest uncertainty run
@@ -134,6 +136,17 @@ def run_label(run: Run) -> str:
     started = datetime.datetime.fromtimestamp(run.info.start_time / 1000, datetime.UTC)
     commit = run.data.tags.get("git_commit", "unknown")[:12]
     return f"run {run.info.run_id} ({started:%Y-%m-%d %H:%M} UTC, commit {commit})"
+
+
+def section_account(page: Page, account: Path) -> None:
+    """The account of why the policies failed and what fixed it (`report.account`): written
+    text, not read from runs, so it is shown as such; its first line is the heading and each
+    blank-line separated block a paragraph."""
+    title, *blocks = account.read_text().strip().split("\n\n")
+    page.heading(title.lstrip("# "))
+    page.note(f"Written account ({account.name}); the numbers behind it are the tables below.")
+    for block in blocks:
+        page.add(f"<p>{html.escape(' '.join(block.split()))}</p>")
 
 
 def section_table1(page: Page, run: Run) -> None:
@@ -322,6 +335,12 @@ def main(overrides: list[str]) -> Path:
     cfg = load_config(overrides)
     out = project_path(cfg.report.path)
     ensure_writable_dir(out.parent)
+    account = project_path(cfg.report.account)
+    if not account.is_file():
+        raise StageInputError(
+            f"report.account: no file {account}; give the Markdown account to show "
+            "(default docs/account.md)"
+        )
     evals = tracking.top_level_runs(cfg, "eval", limit=1)
     if not evals:
         raise StageInputError(
@@ -336,6 +355,7 @@ def main(overrides: list[str]) -> Path:
             f"Built {datetime.datetime.now(datetime.UTC):%Y-%m-%d %H:%M} UTC from the MLflow "
             f"store {tracking.tracking_uri(cfg)}; every number below is read from a logged run."
         )
+        section_account(page, account)
         section_table1(page, evals[0])
         section_study(page, cfg)
         section_sweeps(page, cfg)
