@@ -104,3 +104,48 @@ def test_missing_heldout_set_names_make_collect(smoke_models, tmp_path, mlflow_s
 def test_bad_settings_fail_first(override, match, mlflow_store):
     with pytest.raises(ConfigError, match=match):
         uncertainty.main(["scale=smoke", override])
+
+
+def test_ensemble_vs_bc_script_agrees_with_the_stage(scored, capsys):
+    """docs/analysis/ensemble_vs_bc.py scores BC and the ensemble on the held-out frames: its
+    ensemble on the latent mean must give the stage's RMSE of the `mean` propagation, and its
+    BC on the latent mean the RMSE of the BC head applied to the encoder's mean by hand."""
+    import importlib.util
+    from pathlib import Path
+
+    import numpy as np
+    import torch
+
+    from pipeline import closed_loop
+    from pipeline.config import load_config
+    from pipeline.data.normalisation import RangeNormaliser
+    from pipeline.data.schema import open_dataset
+    from pipeline.models.predictive import LATENT, ModelSpec
+    from pipeline.models.store import build_head, cmvae_from_payload
+    from pipeline.sim.geometry import COMMAND_FIELDS
+
+    path = Path(__file__).parents[1] / "docs" / "analysis" / "ensemble_vs_bc.py"
+    spec = importlib.util.spec_from_file_location("ensemble_vs_bc", path)
+    assert spec is not None and spec.loader is not None
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    with tracking_uri(scored["uri"]):
+        errors = script.main(scored["overrides"])
+        cfg = load_config(scored["overrides"])
+        payload, heads, _ = closed_loop.load_trained(cfg, {"BC": ModelSpec("BC", "bc", 1, 1)})
+    assert "RMSE on largest variance" in capsys.readouterr().out
+    assert set(errors) == {"heldout-1-2", "heldout-1.5-2.5"}
+    for name, by_model in errors.items():
+        stage = scored["again"][("mean", name)]
+        rmse = np.sqrt(by_model["BCE (latent mean)"].mean(axis=0))
+        expected = [stage[f"rmse_{field}"] for field in COMMAND_FIELDS]
+        np.testing.assert_allclose(rmse, expected, rtol=1e-4)
+        with open_dataset(scored["paths"][name], "policy") as f:
+            images, labels = f["images"][:], f["commands"][:]
+        encoder, bc = cmvae_from_payload(payload), build_head(heads[("bc", LATENT, 0)])
+        with torch.no_grad():
+            x = torch.from_numpy(images).float() / 127.5 - 1.0
+            mu, _ = encoder.encode(x.permute(0, 3, 1, 2))
+            command = RangeNormaliser.from_cfg(cfg.normalisation.commands).denormalise(bc(mu))
+        by_hand = ((command.numpy() - labels) ** 2).mean(axis=0)
+        np.testing.assert_allclose(by_model["BC (latent mean)"].mean(axis=0), by_hand, rtol=1e-4)
