@@ -16,7 +16,8 @@ policy:
   laps: 2                # laps per episode; each episode flies a freshly drawn noisy track
   radius_noise: 1.0
   height_noise: 2.0      # gate-to-gate climbs up to 2 m: the policies fail wherever a climb exceeds
-                         # what their flights showed (README, "Flying the noisy tracks")
+                         # what their flights showed (docs/results-history.md, "Climbs beyond the
+                         # training flights")
   perturbation:          # Ornstein-Uhlenbeck noise on the executed command; labels stay the expert's
     sigma: [0.6, 0.6, 0.3, 0.25]
     tau_s: 0.5           # noise correlation time

@@ -17,7 +17,7 @@ seed: ${seed}
 encode_batch: 512        # images per encoder call when caching q(z|x) of the policy set
 bc_latent: sample        # the BC baseline's z in training and in flight: sample (one z ~ q(z|x),
                          # the paper) | mean (z = mu; beyond the paper: the posterior's noise
-                         # hides what z carries, README "The attitude inside z")
+                         # hides what z carries, docs/results-history.md, "The attitude inside z")
 # Test time (eval, sweeps): how q(z|x) is propagated and how the command is chosen.
 propagation: mc          # mc (the paper's N samples) | unscented (2d+1 sigma points) | mean (z = mu)
 action: mean             # mean (the paper: mixture mean) | mode (densest mode of the mixture)

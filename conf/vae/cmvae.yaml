@@ -4,12 +4,14 @@ decoder: light           # light | reference (the reference decoder is ~3x slowe
 gate_head: unconstrained # unconstrained | constrained
 beta: 0.005              # KL weight; the KL is averaged over latent dims, the image MSE over pixels.
                          # 0.05 until 2026-12-16; at 0.005 q(z|x) is narrow enough that one sample
-                         # carries the gate and the tilt (README, "A tighter posterior");
+                         # carries the gate and the tilt (docs/results-history.md, "A tighter
+                         # posterior");
                          # vae.beta=0.05 vae.decode_attitude=false gives the earlier CM-VAE
 gate_weight: 1.0
 decode_attitude: true    # beyond the paper: the gate head also estimates the camera's roll and
                          # pitch (weight gate_weight), so that z carries the tilt the expert's
-                         # level-frame commands depend on (README, "The attitude inside z")
+                         # level-frame commands depend on (docs/results-history.md, "The attitude
+                         # inside z")
 lr: 0.001
 batch_size: 64
 epochs: 12

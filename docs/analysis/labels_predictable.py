@@ -1,5 +1,5 @@
-"""Are the expert's labels a function of what a policy sees? (README, "The missing input" and
-"The attitude inside z")
+"""Are the expert's labels a function of what a policy sees? (docs/results-history.md, "The
+missing input" and "The attitude inside z")
 
 Gradient boosting (scikit-learn) predicts each command component from the next-gate pose, with
 and without the drone's roll and pitch, on a policy-kind dataset; 10% of its episodes are held

@@ -5,7 +5,7 @@ Encoder: Dronet / ResNet-8 on 64x64 RGB in [-1, 1] giving the mean and log-varia
 Gate estimator: one linear layer on z (unconstrained), or z[0..3] each through its own MLP to
 one gate coordinate (constrained). With `decode_attitude` (beyond the paper) the same head also
 estimates the camera's roll and pitch (z[4..5] in the constrained head), so that z carries the
-tilt the expert's level-frame commands depend on (README, "The attitude inside z").
+tilt the expert's level-frame commands depend on (docs/results-history.md, "The attitude inside z").
 """
 
 from __future__ import annotations

@@ -70,7 +70,8 @@ def adam(params, lr: float) -> torch.optim.Adam:
     arithmetic in fewer, larger calls (bit for bit the same weights, tests/test_policies.py)
     and takes about 8% off the ensemble's training step (`make bench`). The fused kernel is
     faster still but rounds differently, and the policies' closed-loop results proved
-    sensitive to that (README, "Previous version: policy flights with height noise 1")."""
+    sensitive to that (docs/results-history.md,
+    "Previous version: policy flights with height noise 1")."""
     return torch.optim.Adam(params, lr=lr, foreach=True)
 
 
