@@ -87,9 +87,10 @@ def gate_frame_in_picture(
     """Fraction of the next gate's frame inside the camera's picture, per frame: 1 when the
     whole frame is drawn, 0 when none of it is.
 
-    Why: a frame in which the gate is not drawn carries no information about its pose (close
-    to a gate its bars leave a 90 deg picture and only the view through the opening remains),
-    so perception errors are reported on frames split by this fraction. Computed from the
+    Why: a frame in which the gate is not drawn shows nothing of it (close to a gate its bars
+    leave a 90 deg picture and only the view through the opening remains), so its pose can
+    only be guessed from what lies behind; perception errors are reported on frames split by
+    this fraction. Computed from the
     labels alone, without rendering: `gate_pose` (N, 4) as in `relative_gate_pose`, `tilt`
     (N, 2) the body's roll and pitch (rad). The gate is upright; its bars (square cross-section
     `bar`, as `RacingWorld` builds them) are sampled on a `grid` x `grid` lattice of the square
