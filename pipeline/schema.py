@@ -298,6 +298,7 @@ class Policy:
     hidden: list[int] = MISSING
     var_floor: float = MISSING
     bootstrap: bool = MISSING
+    nll_beta: float = MISSING
     lr: float = MISSING
     batch_size: int = MISSING
     epochs: int = MISSING
@@ -314,6 +315,10 @@ class Policy:
         at_least_one(self, "policy", "members", "epochs", "bc_epochs", "batch_size")
         at_least_one(self, "policy", "encode_batch")
         fraction(self.val_fraction, "policy.val_fraction")
+        if not 0.0 <= self.nll_beta <= 1.0:
+            raise ConfigError(
+                f"policy.nll_beta must be in [0, 1] (0: the paper's NLL), got {self.nll_beta}"
+            )
         distinct(self.inputs, "policy.inputs", "inputs")
         distinct(self.kinds, "policy.kinds", "kinds")
         distinct(self.datasets, "policy.datasets", "dataset files")

@@ -163,3 +163,43 @@ def test_bc_latent_mean_trains_on_mu_and_the_ensemble_still_samples():
     sampling = PolicyModule("bc", {**policy, "bc_latent": "sample"}, 10)
     a, b = (float(sampling.training_step((mu, logvar, target), 0)) for _ in range(2))
     assert a != b
+
+
+def test_beta_nll_leaves_the_paper_loss_at_zero_and_fits_the_mean_as_mse_at_one():
+    """policy.nll_beta: 0 is the Gaussian NLL bit for bit; at 1 the gradient reaching the
+    members' means is that of 0.5 x MSE (the variance's weight held constant), while the
+    variance head still learns."""
+    from pipeline.config import load_config, to_python
+    from pipeline.models.policies import gaussian_nll
+    from pipeline.models.policy_module import PolicyModule
+
+    policy = to_python(load_config(["scale=smoke"]).policy)
+    mu, logvar, target = torch.randn(8, 10), torch.zeros(8, 10), torch.randn(8, 4)
+
+    def step(beta: float) -> tuple[PolicyModule, torch.Tensor]:
+        torch.manual_seed(0)
+        module = PolicyModule("ensemble", {**policy, "nll_beta": beta}, 10)
+        torch.manual_seed(1)  # the same z ~ q(z|x) in every call
+        return module, module.training_step((mu, logvar, target), 0)
+
+    module, loss = step(0.0)
+    torch.manual_seed(1)
+    z = mu + torch.randn_like(mu) * (0.5 * logvar).exp()
+    mean, var = module.net(z)
+    assert torch.equal(loss, gaussian_nll(mean, var, target).mean(dim=-1).mean(dim=1).sum())
+    module, loss = step(1.0)
+    loss.backward()
+    head = module.net.head
+    grad_mean_bias, grad_var_bias = head.bias.grad[..., :4].clone(), head.bias.grad[..., 4:]
+    head.bias.grad = None
+    mean, _ = module.net(z)
+    (0.5 * (mean - target).pow(2)).mean(dim=-1).mean(dim=1).sum().backward()
+    torch.testing.assert_close(grad_mean_bias, head.bias.grad[..., :4])
+    assert grad_var_bias.abs().sum() > 0
+
+
+def test_nll_beta_outside_zero_to_one_is_a_one_line_error():
+    from pipeline.config import ConfigError, load_config
+
+    with pytest.raises(ConfigError, match=r"policy.nll_beta must be in \[0, 1\]"):
+        load_config(["scale=smoke", "policy.nll_beta=1.5"])

@@ -8,6 +8,10 @@ members: 5               # ensemble size M; any first m members can be used at t
 hidden: [256, 16]        # trunk of every member and of the BC baseline (reference BC policy)
 var_floor: 1.0e-4        # added to softplus(raw variance), normalised units
 bootstrap: false         # true: each member weighs each sample by its own Poisson(1) count
+nll_beta: 0.0            # beta-NLL (Seitzer et al. 2022; beyond the paper): each sample's NLL
+                         # weighted by its predicted variance^beta, held constant in the gradient,
+                         # so the mean is no longer fitted least where the variance is large;
+                         # 0 = the paper's Gaussian NLL, 1 = the mean's gradient of an MSE
 lr: 0.001
 batch_size: 64
 epochs: 40

@@ -40,6 +40,7 @@ class PolicyModule(L.LightningModule):
             raise ValueError(f"unknown policy kind {kind!r}; accepted: {POLICY_KINDS}")
         self.save_hyperparameters(logger=False)  # in the checkpoint; the run has the config
         self.kind, self.lr, self.bootstrap = kind, policy["lr"], policy["bootstrap"]
+        self.nll_beta = policy["nll_beta"]
         self.bc_latent = policy["bc_latent"]
         self.net: nn.Module
         if kind == "bc":
@@ -56,7 +57,10 @@ class PolicyModule(L.LightningModule):
             loss = F.mse_loss(self.net(z), target)
         else:
             mean, var = self.net(z)
-            per_sample = gaussian_nll(mean, var, target).mean(dim=-1)  # (M, B)
+            nll = gaussian_nll(mean, var, target)
+            if self.nll_beta:  # beta-NLL: the variance's weight taken out of the mean's fit
+                nll = nll * var.detach() ** self.nll_beta
+            per_sample = nll.mean(dim=-1)  # (M, B)
             if self.bootstrap:
                 weights = torch.poisson(torch.ones_like(per_sample))
                 per_sample = per_sample * weights
