@@ -487,19 +487,25 @@ def table_rows(
     models: Sequence[str],
     levels: Sequence[Sequence[float]],
     paper: dict[str, Sequence[float]],
+    paper_levels: Sequence[Sequence[float]],
 ) -> list[Table1Row]:
-    """Table 1: every model over every level, beside the paper's value where it has one."""
+    """Table 1: every model over every level, beside the paper's value where it has one.
+
+    `paper` holds each model's values at `paper_levels` (the paper's noise levels), so a run
+    over other levels, or a subset of them, is matched by level and not by position."""
+    where = {tuple(float(x) for x in noise): i for i, noise in enumerate(paper_levels)}
     rows = []
     for model in models:
         reference = list(paper.get(model, []))
+        positions = [where.get(tuple(float(x) for x in noise)) for noise in levels]
         rows.append(
             Table1Row(
                 model,
                 tuple(level_name(noise) for noise in levels),
                 tuple(summary[(model, level)].gates for level in range(len(levels))),
                 tuple(
-                    reference[level] if level < len(reference) else None
-                    for level in range(len(levels))
+                    reference[i] if i is not None and i < len(reference) else None
+                    for i in positions
                 ),
             )
         )
@@ -675,7 +681,8 @@ def evaluate(
         mlflow.log_metrics({f"{stage}_seconds": seconds, "flights_per_s": len(jobs) / seconds})
         summary = summarise(results, cfg.eval.failure_window_s)
         log_children(cfg, stage, parent.info.run_id, summary, models, levels, specs)
-        table = table_rows(summary, models, levels, to_python(cfg.eval.paper_table))
+        paper = to_python(cfg.eval.paper_table)
+        table = table_rows(summary, models, levels, paper, to_python(cfg.eval.paper_levels))
         differences = comparisons(summary, models, levels, cfg.eval.comparisons)
         with tempfile.TemporaryDirectory() as scratch:
             tmp = Path(scratch)

@@ -343,11 +343,19 @@ class Eval:
     failure_window_s: float = MISSING
     comparisons: list[list[str]] = MISSING
     paper_table: dict[str, list[int]] = MISSING
+    paper_levels: NoiseLevels = MISSING
 
     def __post_init__(self) -> None:
         at_least_one(self, "eval", "tracks", "trials", "workers", "fleet", "samples", "members")
         positive(self.failure_window_s, "eval.failure_window_s")
         noise_levels(self.levels, "eval.levels")
+        noise_levels(self.paper_levels, "eval.paper_levels")
+        for model, values in self.paper_table.items():
+            if len(values) != len(self.paper_levels):
+                raise ConfigError(
+                    f"eval.paper_table.{model} has {len(values)} values for "
+                    f"{len(self.paper_levels)} eval.paper_levels"
+                )
         distinct(self.models, "eval.models", "models")
         for pair in self.comparisons:
             if len(pair) != 2:

@@ -241,3 +241,25 @@ def test_a_bc_flies_on_the_latent_it_trained_on_whatever_the_run_says(trained, f
         assert closed_loop._WORKER["policies"][("BC", 0)][0].propagation == flown
     finally:
         closed_loop.close_worker()
+
+
+def test_table1_takes_the_papers_value_of_each_level_not_of_its_position(cfg):
+    """An eval over (1.5,2.5) alone sits beside the paper's (1.5,2.5) column; a level the
+    paper did not fly gets none."""
+    from pipeline import stats
+    from pipeline.config import to_python
+
+    levels = [[1.5, 2.5], [0.5, 0.5]]
+    gates = SimpleNamespace(gates=stats.Interval(30.0, 28.0, 32.0))
+    summary = {("BCE-UI5", 0): gates, ("BCE-UI5", 1): gates}
+    paper = to_python(cfg.eval.paper_table)
+    (row,) = closed_loop.table_rows(
+        summary, ["BCE-UI5"], levels, paper, to_python(cfg.eval.paper_levels)
+    )
+    assert row.paper == (paper["BCE-UI5"][2], None) == (17, None)
+    assert row.markdown()["paper (0.5,0.5)"] == "-"
+
+
+def test_a_paper_table_row_of_the_wrong_length_is_a_one_line_error():
+    with pytest.raises(ConfigError, match="eval.paper_table.BC has 2 values for 3"):
+        load_config(["scale=smoke", "eval.paper_table.BC=[32,12]"])

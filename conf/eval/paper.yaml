@@ -15,7 +15,11 @@ comparisons:             # paired differences a - b on the same tracks and seeds
   - [BCE-UI5, BC]
   - [BCE-UI5, BCE-UI1]
   - [BCE-UI1, BC]
-paper_table:             # Arnez et al. 2021, Table 1: average gates traversed of 32
+paper_levels:            # the noise levels (RN, HN) of the paper's Table 1, in its order
+  - [0.0, 0.0]
+  - [1.0, 2.0]
+  - [1.5, 2.5]
+paper_table:             # Arnez et al. 2021, Table 1: average gates traversed of 32 at paper_levels
   BC: [32, 12, 7]
   BCE-UI1: [32, 16, 10]
   BCE-UI3: [32, 20, 13]
