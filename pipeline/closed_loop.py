@@ -494,10 +494,10 @@ def table_rows(
     `paper` holds each model's values at `paper_levels` (the paper's noise levels), so a run
     over other levels, or a subset of them, is matched by level and not by position."""
     where = {tuple(float(x) for x in noise): i for i, noise in enumerate(paper_levels)}
+    positions = [where.get(tuple(float(x) for x in noise)) for noise in levels]
     rows = []
     for model in models:
         reference = list(paper.get(model, []))
-        positions = [where.get(tuple(float(x) for x in noise)) for noise in levels]
         rows.append(
             Table1Row(
                 model,
