@@ -27,10 +27,10 @@ from pipeline import closed_loop, stats
 from pipeline.config import load_config, project_path, to_python
 from pipeline.data.normalisation import RangeNormaliser
 from pipeline.data.schema import heldout_name, open_dataset, require_dataset
-from pipeline.models.mixture import mixture_moments
 from pipeline.models.predictive import LATENT, ModelSpec, PredictivePolicy
 from pipeline.models.store import build_head, cmvae_from_payload
 from pipeline.sim.geometry import COMMAND_FIELDS
+from pipeline.stages import uncertainty
 
 BATCH = 256
 HARD_SHARE = 0.1  # the frames of largest predicted variance, per command component
@@ -70,7 +70,7 @@ def main(overrides: list[str]) -> dict[str, dict[str, np.ndarray]]:
             command, variance = score(policy, images, commands)
             errors[model] = (command - labels) ** 2
             if model == "BCE (latent mean)":
-                hardness = variance  # the members' mean predicted variance, physical units
+                hardness = variance  # on the latent mean: the members' mean variance
         assert hardness is not None
         hard = hardness >= np.quantile(hardness, 1.0 - HARD_SHARE, axis=0)
         report(name, errors, hard, episodes)
@@ -78,19 +78,13 @@ def main(overrides: list[str]) -> dict[str, dict[str, np.ndarray]]:
     return scored
 
 
-@torch.no_grad()
 def score(
     policy: PredictivePolicy, images: np.ndarray, commands: RangeNormaliser
 ) -> tuple[np.ndarray, np.ndarray]:
-    """The command (mixture mean) of every frame and the members' mean variance, physical."""
-    means, variances = [], []
-    scale = commands.scale()
-    for start in range(0, len(images), BATCH):
-        pixels = torch.from_numpy(images[start : start + BATCH]).movedim(-1, -3)
-        mean, var, wm, wc = policy.components(pixels)
-        means.append(commands.denormalise(mixture_moments(mean, var, wm, wc).mean))
-        variances.append(var.mean(dim=(0, 1)) * scale**2)
-    return torch.cat(means).numpy(), torch.cat(variances).numpy()
+    """The command (mixture mean) of every frame and the components' mean variance, physical
+    units, from the uncertainty stage's own predictions (`uncertainty.predict`)."""
+    prediction = uncertainty.predict(policy, images, BATCH, commands)
+    return prediction.mean.numpy(), prediction.variances.mean(dim=0).numpy()
 
 
 def report(name: str, errors: dict, hard: np.ndarray, episodes: np.ndarray) -> None:
