@@ -188,7 +188,8 @@ def closed_loop_speed(
 ) -> dict[str, float]:
     """Simulated seconds per wall second of BCE-UI5 flights, against PyFlyt alone and against
     the bound from their parts: physics, rendering and policy calls measured alone on the
-    same flights' own work (`parts_alone_s`), so that the ratio is what the loop around them
+    same flights' own work (`parts_alone_s`) in the same rounds as the flights (the machine's
+    speed drifts between rounds), so that the ratio is what the loop around them
     costs (TorchRL's rollout, the race rules, the expert's label, state reads). Beside it
     the generic bound from `world_rate`, `camera_fps` and `policy_s` (PyFlyt hovering, random
     views, a random image), which no loop reaches.
@@ -211,15 +212,24 @@ def closed_loop_speed(
         PayAndFollowExpert(policy), in_keys=["pixels", "expert_action"], out_keys=["action"]
     )
     fly(env, module, 0, 0)  # first calls (numba, torch) outside the timing
-    parts: dict[str, float] = defaultdict(float)
     steps = sim_s = 0.0
     with torch.no_grad():
+        work = []  # per flight: its seed, rollout and setpoints, replayed by `parts`
         for seed in SEEDS:
             with recorded_setpoints(env) as setpoints:  # an untimed flight, as the timed ones
                 flight, td = fly(env, module, seed, seed, return_rollout=True)
-            for name, seconds in parts_alone_s(env, policy, td, setpoints, seed).items():
-                parts[name] += seconds
+            work.append((seed, td, setpoints))
             steps, sim_s = steps + len(td), sim_s + flight.sim_time_s
+        parts: dict[str, list[float]] = defaultdict(list)  # per round, summed over flights
+
+        def parts_bound() -> float:
+            spent: dict[str, float] = defaultdict(float)
+            for seed, td, setpoints in work:
+                for name, seconds in parts_alone_s(env, policy, td, setpoints, seed).items():
+                    spent[name] += seconds
+            for name, seconds in spent.items():
+                parts[name].append(seconds)
+            return sum(spent.values())
 
         def alone() -> float:
             start = time.perf_counter()
@@ -233,23 +243,25 @@ def closed_loop_speed(
             assert flown == sim_s, "the fleet's rows differ from the lone flights"
             return time.perf_counter() - start
 
-        walls = take_turns({"alone": alone, "fleet": together}, rounds)
+        walls = take_turns({"parts": parts_bound, "alone": alone, "fleet": together}, rounds)
     fleet.close()
     for each in envs:
         each.close()
-    bound = sum(parts.values())
     wall = statistics.median(walls["alone"])
     return {
         "closed_loop_sim_s_per_wall_s": sim_s / wall,
         "closed_loop_vs_pyflyt": sim_s / wall / world_rate,
-        "closed_loop_vs_parts_bound": statistics.median(bound / w for w in walls["alone"]),
+        "closed_loop_vs_parts_bound": median_ratio(walls["parts"], walls["alone"]),
         "closed_loop_ms_per_step": 1e3 * wall / steps,
-        **{f"{name}_ms_per_step": 1e3 * seconds / steps for name, seconds in parts.items()},
+        **{
+            f"{name}_ms_per_step": 1e3 * statistics.median(seconds) / steps
+            for name, seconds in parts.items()
+        },
         "closed_loop_generic_parts_bound_sim_s_per_wall_s": generic_bound,
         "closed_loop_vs_generic_parts_bound": sim_s / wall / generic_bound,
         "fleet_sim_s_per_wall_s": sim_s / statistics.median(walls["fleet"]),
         "fleet_vs_alone": median_ratio(walls["alone"], walls["fleet"]),
-        "fleet_vs_parts_bound": statistics.median(bound / w for w in walls["fleet"]),
+        "fleet_vs_parts_bound": median_ratio(walls["parts"], walls["fleet"]),
     }
 
 

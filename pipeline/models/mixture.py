@@ -36,8 +36,8 @@ def mixture_moments(
     if mean_weights is None:  # equally weighted samples: plain population means
         mean = member_mean.mean(dim=0)
         aleatoric = variances.mean(dim=(0, 1))
-        epistemic = (means - member_mean.unsqueeze(1)).pow(2).mean(dim=(0, 1))
-        input_induced = (member_mean - mean).pow(2).mean(dim=0)
+        epistemic = means.var(dim=1, correction=0).mean(dim=0)
+        input_induced = member_mean.var(dim=0, correction=0)
     else:
         shape = (means.shape[0],) + (1,) * (means.dim() - 2)
         wm = mean_weights.to(means).reshape(shape)

@@ -39,6 +39,8 @@ class BatchedLinear(nn.Module):
 
     def forward(self, x: torch.Tensor, members: int | None = None) -> torch.Tensor:
         m = members or self.weight.shape[0]
+        if m == self.weight.shape[0]:  # all members: no slicing ops on the per-frame path
+            return torch.baddbmm(self.bias, x, self.weight)
         return torch.baddbmm(self.bias[:m], x, self.weight[:m])
 
 
