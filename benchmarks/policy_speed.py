@@ -151,6 +151,31 @@ def recorded_setpoints(env: DroneRacingEnv) -> Iterator[list[np.ndarray]]:
         del aviary.set_setpoint
 
 
+@contextmanager
+def time_calls(targets: dict[str, tuple[object, str]]) -> Iterator[dict[str, float]]:
+    """Seconds spent inside each named method (object, method name) while inside: where a
+    flown flight's time goes, beside what each part costs alone."""
+    spent: dict[str, float] = defaultdict(float)
+
+    def timed(name: str, inner: Callable) -> Callable:
+        def call(*args, **kwargs):
+            start = time.perf_counter()
+            try:
+                return inner(*args, **kwargs)
+            finally:
+                spent[name] += time.perf_counter() - start
+
+        return call
+
+    for name, (owner, method) in targets.items():  # an instance attribute shadows the method
+        setattr(owner, method, timed(name, getattr(owner, method)))
+    try:
+        yield spent
+    finally:
+        for owner, method in targets.values():
+            delattr(owner, method)
+
+
 def parts_alone_s(
     env: DroneRacingEnv, policy: PredictivePolicy, td, setpoints, episode_seed: int
 ) -> dict[str, float]:
@@ -244,6 +269,13 @@ def closed_loop_speed(
             return time.perf_counter() - start
 
         walls = take_turns({"parts": parts_bound, "alone": alone, "fleet": together}, rounds)
+        inside_parts = {
+            "physics": (env.world.aviary, "step"),
+            "render": (env.world.camera, "capture"),
+            "policy": (policy, "forward"),
+        }
+        with time_calls(inside_parts) as inside:  # the lone flights once more, profiled
+            profiled = alone()
     fleet.close()
     for each in envs:
         each.close()
@@ -257,26 +289,14 @@ def closed_loop_speed(
             f"{name}_ms_per_step": 1e3 * statistics.median(seconds) / steps
             for name, seconds in parts.items()
         },
+        **{f"{name}_in_loop_ms_per_step": 1e3 * inside[name] / steps for name in inside_parts},
+        "loop_rest_ms_per_step": 1e3 * (profiled - sum(inside.values())) / steps,
         "closed_loop_generic_parts_bound_sim_s_per_wall_s": generic_bound,
         "closed_loop_vs_generic_parts_bound": sim_s / wall / generic_bound,
         "fleet_sim_s_per_wall_s": sim_s / statistics.median(walls["fleet"]),
         "fleet_vs_alone": median_ratio(walls["alone"], walls["fleet"]),
         "fleet_vs_parts_bound": median_ratio(walls["parts"], walls["fleet"]),
     }
-
-
-class TimedPolicy(torch.nn.Module):
-    """Adds up the wall time spent inside the wrapped policy."""
-
-    def __init__(self, policy: PredictivePolicy):
-        super().__init__()
-        self.policy, self.seconds = policy, 0.0
-
-    def forward(self, pixels):
-        start = time.perf_counter()
-        out = self.policy(pixels)
-        self.seconds += time.perf_counter() - start
-        return out
 
 
 # propagation variants of the real-time question: name -> (policy.propagation, N)
@@ -308,12 +328,12 @@ def gates_per_policy_ms(cfg: DictConfig) -> dict[str, float]:
         spec = ModelSpec("BCE", "ensemble", samples, cfg.eval.members)
         policy = policy_for(encoder, head, spec, norm, plain["policy"], propagation)
         policy.reseed(job.episode_seed)
-        timed = TimedPolicy(policy)
-        module = TensorDictModule(timed, in_keys=["pixels"], out_keys=["action", *STD_KEYS])
-        flight = fly(env, module, job.track_seed, job.episode_seed)
+        module = TensorDictModule(policy, in_keys=["pixels"], out_keys=["action", *STD_KEYS])
+        with time_calls({"policy": (policy, "forward")}) as spent:
+            flight = fly(env, module, job.track_seed, job.episode_seed)
         steps = round(flight.sim_time_s * plain["sim"]["policy_hz"])
         out[f"flight_gates_{name}"] = flight.gates_passed
-        out[f"flight_policy_ms_per_step_{name}"] = 1e3 * timed.seconds / max(steps, 1)
-        out[f"gates_per_policy_ms_{name}"] = flight.gates_passed / (1e3 * timed.seconds)
+        out[f"flight_policy_ms_per_step_{name}"] = 1e3 * spent["policy"] / max(steps, 1)
+        out[f"gates_per_policy_ms_{name}"] = flight.gates_passed / (1e3 * spent["policy"])
     env.close()
     return out

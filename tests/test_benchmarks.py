@@ -1,10 +1,12 @@
 """The benchmarks run on the real config: `make bench` is not in CI (it takes half an hour),
 so the cheap parts a config change can break are run here at tiny sizes."""
 
+import time
+
 import pytest
 from omegaconf import OmegaConf
 
-from benchmarks import run, timing, training_speed
+from benchmarks import policy_speed, run, timing, training_speed
 from pipeline.config import load_config
 from pipeline.models.vae_module import CMVAEModule
 
@@ -56,3 +58,18 @@ def test_variants_take_turns_and_ratios_pair_their_own_round():
     assert timing.median_ratio(rounds["b"], rounds["a"]) == 2.0
     with pytest.raises(ValueError):
         timing.median_ratio([1.0], [1.0, 2.0])
+
+
+def test_time_calls_counts_the_time_inside_a_method_and_then_restores_it():
+    class Part:
+        def work(self, seconds: float) -> str:
+            time.sleep(seconds)
+            return "done"
+
+    part = Part()
+    with policy_speed.time_calls({"work": (part, "work")}) as spent:
+        assert part.work(0.02) == "done" and part.work(0.01) == "done"
+    inside = spent["work"]
+    assert 0.03 <= inside < 0.5
+    assert "work" not in vars(part) and part.work(0.02) == "done"
+    assert spent["work"] == inside  # calls after the block are not counted
