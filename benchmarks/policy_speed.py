@@ -13,7 +13,7 @@ import torch
 from omegaconf import DictConfig
 from tensordict.nn import TensorDictModule
 
-from benchmarks.timing import median_ratio, median_seconds, median_us, take_turns
+from benchmarks.timing import median_ratio, median_seconds, median_seconds_in_turns, take_turns
 from pipeline import closed_loop
 from pipeline.config import as_dict
 from pipeline.data.normalisation import RangeNormaliser
@@ -87,35 +87,42 @@ def latency(plain: dict) -> dict[str, float]:
         bc = bc_mlp(10, [256, 16], 4).eval()
         norm = RangeNormaliser.from_cfg(plain["normalisation"]["commands"])
         pixels = torch.randint(0, 255, (3, 64, 64), dtype=torch.uint8)
-        out = {}
+        policies = {
+            "bc": PredictivePolicy(encoder, bc, 1, 1, norm),
+            **{
+                f"bce_ui{n}": PredictivePolicy(encoder, ensemble, n, 5, norm) for n in (1, 3, 5, 32)
+            },
+            "unscented": PredictivePolicy(encoder, ensemble, 1, 5, norm, propagation="unscented"),
+            "bce_ui5_mode": PredictivePolicy(encoder, ensemble, 5, 5, norm, action="mode"),
+        }
         with torch.no_grad():
-            out["latency_bc_us"] = median_us(
-                lambda: PredictivePolicy(encoder, bc, 1, 1, norm)(pixels)
-            )
-            policies = {n: PredictivePolicy(encoder, ensemble, n, 5, norm) for n in (1, 3, 5, 32)}
-            for n, policy in policies.items():
-                out[f"latency_bce_ui{n}_us"] = median_us(lambda p=policy: p(pixels))
-            unscented = PredictivePolicy(encoder, ensemble, 1, 5, norm, propagation="unscented")
-            out["latency_unscented_us"] = median_us(lambda: unscented(pixels))
-            mode = PredictivePolicy(encoder, ensemble, 5, 5, norm, action="mode")
-            out["latency_bce_ui5_mode_us"] = median_us(lambda: mode(pixels))
             x = pixels.permute(1, 2, 0).unsqueeze(0).float() / 127.5 - 1
             mu, logvar = encoder.encode(x.permute(0, 3, 1, 2))
-            z = policies[5].latent_samples(mu, logvar)[:, 0]  # (5, d)
-            out["encoder_us"] = median_us(lambda: encoder.encode(x.permute(0, 3, 1, 2)))
-            out.update(pool_variants(encoder))
-            out["head_batched_ui5_us"] = median_us(
-                lambda: mixture_moments(
+            z = policies["bce_ui5"].latent_samples(mu, logvar)[:, 0]  # (5, d)
+            calls: dict[str, Callable[[], object]] = {
+                **{name: (lambda p=policy: p(pixels)) for name, policy in policies.items()},
+                "encoder": lambda: encoder.encode(x.permute(0, 3, 1, 2)),
+                "head_batched": lambda: mixture_moments(
                     *(t.reshape(5, 5, 1, 4).transpose(0, 1) for t in ensemble(z, 5))
-                )
-            )
-            out["head_naive_loop_ui5_us"] = median_us(lambda: naive_head(ensemble, z, 5), 100)
+                ),
+                "head_naive": lambda: naive_head(ensemble, z, 5),
+            }
+            rounds = median_seconds_in_turns(calls)  # ratios below pair their own round
+            out = {
+                **{
+                    f"latency_{name}_us": 1e6 * statistics.median(rounds[name]) for name in policies
+                },
+                "encoder_us": 1e6 * statistics.median(rounds["encoder"]),
+                "head_batched_ui5_us": 1e6 * statistics.median(rounds["head_batched"]),
+                "head_naive_loop_ui5_us": 1e6 * statistics.median(rounds["head_naive"]),
+            }
             out["latency_naive_ui5_us"] = out["encoder_us"] + out["head_naive_loop_ui5_us"]
-        out["ui5_vs_ui1"] = out["latency_bce_ui5_us"] / out["latency_bce_ui1_us"]
-        out["unscented_vs_mc_n5"] = out["latency_unscented_us"] / out["latency_bce_ui5_us"]
-        out["unscented_vs_mc_n32"] = out["latency_unscented_us"] / out["latency_bce_ui32_us"]
-        out["head_naive_vs_batched_ui5"] = (
-            out["head_naive_loop_ui5_us"] / out["head_batched_ui5_us"]
+            out.update(pool_variants(encoder))
+        out["ui5_vs_ui1"] = median_ratio(rounds["bce_ui5"], rounds["bce_ui1"])
+        out["unscented_vs_mc_n5"] = median_ratio(rounds["unscented"], rounds["bce_ui5"])
+        out["unscented_vs_mc_n32"] = median_ratio(rounds["unscented"], rounds["bce_ui32"])
+        out["head_naive_vs_batched_ui5"] = median_ratio(
+            rounds["head_naive"], rounds["head_batched"]
         )
         return out
     finally:

@@ -18,10 +18,6 @@ def median_seconds(fn: Callable[[], object], repeats: int = 50, warmup: int = 5)
     return statistics.median(times)
 
 
-def median_us(fn: Callable[[], object], repeats: int = 200) -> float:
-    return 1e6 * median_seconds(fn, repeats, warmup=10)
-
-
 def median_ms(fn: Callable[[], object], repeats: int = 50) -> float:
     return 1e3 * median_seconds(fn, repeats)
 
@@ -42,3 +38,16 @@ def take_turns(variants: Mapping[str, Callable[[], float]], repeats: int) -> dic
 def median_ratio(numerators: Sequence[float], denominators: Sequence[float]) -> float:
     """The median over rounds of one round's ratio."""
     return statistics.median(n / d for n, d in zip(numerators, denominators, strict=True))
+
+
+def median_seconds_in_turns(
+    calls: Mapping[str, Callable[[], object]], repeats: int = 200, rounds: int = 3
+) -> dict[str, list[float]]:
+    """Each call's median seconds over `repeats` calls, per round, the calls taking turns."""
+    return take_turns(
+        {
+            name: (lambda fn=fn: median_seconds(fn, repeats, warmup=10))
+            for name, fn in calls.items()
+        },
+        rounds,
+    )

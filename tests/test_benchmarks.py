@@ -73,3 +73,12 @@ def test_time_calls_counts_the_time_inside_a_method_and_then_restores_it():
     assert 0.03 <= inside < 0.5
     assert "work" not in vars(part) and part.work(0.02) == "done"
     assert spent["work"] == inside  # calls after the block are not counted
+
+
+def test_calls_timed_in_turns_give_one_median_per_round_each():
+    order: list[str] = []
+    calls = {"a": lambda: order.append("a"), "b": lambda: order.append("b")}
+    rounds = timing.median_seconds_in_turns(calls, repeats=3, rounds=2)
+    assert {name: len(times) for name, times in rounds.items()} == {"a": 2, "b": 2}
+    assert all(t >= 0 for times in rounds.values() for t in times)
+    assert order == ["a"] * 13 + ["b"] * 13 + ["a"] * 13 + ["b"] * 13  # 10 warm-up + 3 each
