@@ -1,8 +1,10 @@
 """Collection throughput against the raw simulator in the same run.
 
-- perception: images/s of one worker against bare getCameraImage calls at 64x64, in turn
-  (goal >= 0.7), on shards of the configured `collect.perception.shard_size` (each shard
-  rebuilds its track's world, about 80 ms here, so the shard size is part of what is measured);
+- perception: images/s of one worker against bare getCameraImage calls at 64x64 on the same
+  shard's own views, in turn (goal >= 0.7; against random views too, which mostly miss the
+  gates and rasterise less), on shards of the configured `collect.perception.shard_size` (each
+  shard rebuilds its track's world, about 80 ms here, so the shard size is part of what is
+  measured);
 - policy: simulated s per wall s of expert flights (camera, expert, rules) against PyFlyt
   stepping without a camera (reported, no goal);
 - both with two worker processes against one, started pools taking turns (goal >= 1.6x);
@@ -58,6 +60,23 @@ def raw_camera(plain: dict, frames: int, vehicle_drawn: bool = False) -> Callabl
         )
         for _ in range(frames)
     ]
+    return bare_renders(world, views)
+
+
+def raw_camera_on_shard(shard: int) -> Callable[[], int]:
+    """Bare getCameraImage on perception shard `shard`'s own scene and views: what rendering
+    its frames costs without the collection around it (a view framed on a gate rasterises
+    more than a random one, so random views alone would charge the frames to the collection)."""
+    world = units._WORKER["world"]
+    views = [
+        world.camera.view_matrix(position, rpy)
+        for position, rpy, _ in units.perception_views(shard)
+    ]
+    return bare_renders(world, views)
+
+
+def bare_renders(world, views: list) -> Callable[[], int]:
+    """A warmed-up call that renders every view matrix in `views` and returns their count."""
     cam, client = world.camera, world.aviary
 
     def run() -> int:
@@ -70,7 +89,7 @@ def raw_camera(plain: dict, frames: int, vehicle_drawn: bool = False) -> Callabl
                 renderer=pybullet.ER_TINY_RENDERER,
                 flags=pybullet.ER_NO_SEGMENTATION_MASK,
             )
-        return frames
+        return len(views)
 
     run()  # warm-up
     return run
@@ -152,6 +171,7 @@ def run(plain: dict, repeats: int = 3) -> dict[str, Any]:
     camera_rounds = timing.take_turns(
         {
             "raw": lambda: _rate(raw_camera(plain, 400)),
+            "raw_shard_views": lambda: _rate(raw_camera_on_shard(0)),
             "perception": lambda: _rate(lambda: len(units.perception_shard(0)["images"])),
         },
         repeats,
@@ -177,7 +197,11 @@ def run(plain: dict, repeats: int = 3) -> dict[str, Any]:
         "raw_camera_fps_vehicle_drawn": drawn_fps,
         "render_hidden_vs_drawn_vehicle": raw_fps / drawn_fps,
         "perception_fps_one_worker": perception_fps,
+        "raw_camera_fps_shard_views": statistics.median(camera_rounds["raw_shard_views"]),
         "perception_vs_raw_camera": timing.median_ratio(
+            camera_rounds["perception"], camera_rounds["raw_shard_views"]
+        ),
+        "perception_vs_raw_camera_random_views": timing.median_ratio(
             camera_rounds["perception"], camera_rounds["raw"]
         ),
         "policy_sim_s_per_wall_s": policy_sim,

@@ -13,7 +13,7 @@ import torch
 from omegaconf import DictConfig
 from tensordict.nn import TensorDictModule
 
-from benchmarks.timing import median_ratio, median_seconds, median_seconds_in_turns, take_turns
+from benchmarks.timing import median_ratio, median_seconds_in_turns, take_turns
 from pipeline import closed_loop
 from pipeline.config import as_dict
 from pipeline.data.normalisation import RangeNormaliser
@@ -52,28 +52,35 @@ def naive_head(head: PolicyEnsemble, z: torch.Tensor, members: int):
 
 def pool_variants(encoder: CMVAE) -> dict[str, float]:
     """The encoder on one frame and on a fleet's eight, with its channels-last max-pool and with
-    the stock `nn.MaxPool2d` (identical values), taking turns."""
+    the stock `nn.MaxPool2d` (identical values), taking turns. Each call puts its pool in place
+    first (a module assignment, microseconds against the encoder's hundreds)."""
     images = {b: torch.rand(b, 3, 64, 64) * 2 - 1 for b in (1, 8)}
     ours, stock = encoder.encoder.features[1], torch.nn.MaxPool2d(2)
+    features = encoder.encoder.features
 
-    def encode_with(pool: torch.nn.Module, batch: int) -> Callable[[], float]:
-        def timed() -> float:
-            encoder.encoder.features[1] = pool
-            return median_seconds(lambda: encoder.encode(images[batch]), 200, warmup=10)
+    def encode_with(pool: torch.nn.Module, batch: int) -> Callable[[], object]:
+        def call() -> object:
+            features[1] = pool
+            return encoder.encode(images[batch])
 
-        return timed
+        return call
 
-    out = {}
     try:
-        for b in images:
-            walls = take_turns({"ours": encode_with(ours, b), "stock": encode_with(stock, b)}, 3)
-            out[f"encoder_b{b}_us"] = 1e6 * statistics.median(walls["ours"])
-            out[f"encoder_b{b}_stock_pool_us"] = 1e6 * statistics.median(walls["stock"])
-            out[f"encoder_b{b}_stock_pool_vs_channels_last"] = median_ratio(
-                walls["stock"], walls["ours"]
-            )
+        rounds = median_seconds_in_turns(
+            {
+                f"{name}_b{b}": encode_with(pool, b)
+                for b in images
+                for name, pool in (("ours", ours), ("stock", stock))
+            }
+        )
     finally:
-        encoder.encoder.features[1] = ours
+        features[1] = ours
+    out = {}
+    for b in images:
+        mine, theirs = rounds[f"ours_b{b}"], rounds[f"stock_b{b}"]
+        out[f"encoder_b{b}_us"] = 1e6 * statistics.median(mine)
+        out[f"encoder_b{b}_stock_pool_us"] = 1e6 * statistics.median(theirs)
+        out[f"encoder_b{b}_stock_pool_vs_channels_last"] = median_ratio(theirs, mine)
     return out
 
 
@@ -143,19 +150,32 @@ class PayAndFollowExpert(torch.nn.Module):
 
 
 @contextmanager
+def shadowed(targets: dict[str, tuple[object, str]], wrap: Callable[[str, Callable], Callable]):
+    """While inside, each named method (object, method name) is replaced by `wrap(name, it)`:
+    an instance attribute shadows the class's method and is deleted on the way out."""
+    for name, (owner, method) in targets.items():
+        setattr(owner, method, wrap(name, getattr(owner, method)))
+    try:
+        yield
+    finally:
+        for owner, method in targets.values():
+            delattr(owner, method)
+
+
+@contextmanager
 def recorded_setpoints(env: DroneRacingEnv) -> Iterator[list[np.ndarray]]:
     """Every setpoint the world hands PyFlyt while inside, so its physics can be replayed."""
-    aviary, setpoints = env.world.aviary, []
+    setpoints: list[np.ndarray] = []
 
-    def record(index: int, setpoint: np.ndarray) -> None:
-        setpoints.append(np.array(setpoint))
-        type(aviary).set_setpoint(aviary, index, setpoint)
+    def recording(_: str, inner: Callable) -> Callable:
+        def record(index: int, setpoint: np.ndarray) -> None:
+            setpoints.append(np.array(setpoint))
+            inner(index, setpoint)
 
-    aviary.set_setpoint = record
-    try:
+        return record
+
+    with shadowed({"setpoint": (env.world.aviary, "set_setpoint")}, recording):
         yield setpoints
-    finally:
-        del aviary.set_setpoint
 
 
 @contextmanager
@@ -174,13 +194,8 @@ def time_calls(targets: dict[str, tuple[object, str]]) -> Iterator[dict[str, flo
 
         return call
 
-    for name, (owner, method) in targets.items():  # an instance attribute shadows the method
-        setattr(owner, method, timed(name, getattr(owner, method)))
-    try:
+    with shadowed(targets, timed):
         yield spent
-    finally:
-        for owner, method in targets.values():
-            delattr(owner, method)
 
 
 def parts_alone_s(

@@ -2,12 +2,15 @@
 so the cheap parts a config change can break are run here at tiny sizes."""
 
 import time
+from types import SimpleNamespace
 
+import numpy as np
 import pytest
 from omegaconf import OmegaConf
 
-from benchmarks import policy_speed, run, timing, training_speed
-from pipeline.config import load_config
+from benchmarks import collect_speed, policy_speed, run, timing, training_speed
+from pipeline.config import as_dict, load_config
+from pipeline.data import units
 from pipeline.models.vae_module import CMVAEModule
 
 
@@ -75,6 +78,29 @@ def test_time_calls_counts_the_time_inside_a_method_and_then_restores_it():
     assert spent["work"] == inside  # calls after the block are not counted
 
 
+def test_recorded_setpoints_keep_every_setpoint_and_still_pass_it_on():
+    class Aviary:
+        def __init__(self):
+            self.applied: list[tuple[int, list[float]]] = []
+
+        def set_setpoint(self, index: int, setpoint) -> None:
+            self.applied.append((index, list(setpoint)))
+
+    aviary = Aviary()
+    env = SimpleNamespace(world=SimpleNamespace(aviary=aviary))
+    with policy_speed.recorded_setpoints(env) as setpoints:
+        aviary.set_setpoint(0, [1.0, 2.0, 3.0, 4.0])
+        aviary.set_setpoint(0, [5.0, 6.0, 7.0, 8.0])
+    aviary.set_setpoint(0, [0.0, 0.0, 0.0, 0.0])  # after the block: applied, not recorded
+    assert [s.tolist() for s in setpoints] == [[1.0, 2.0, 3.0, 4.0], [5.0, 6.0, 7.0, 8.0]]
+    assert [a for _, a in aviary.applied] == [
+        [1.0, 2.0, 3.0, 4.0],
+        [5.0, 6.0, 7.0, 8.0],
+        [0.0, 0.0, 0.0, 0.0],
+    ]
+    assert "set_setpoint" not in vars(aviary)
+
+
 def test_calls_timed_in_turns_give_one_median_per_round_each():
     order: list[str] = []
     calls = {"a": lambda: order.append("a"), "b": lambda: order.append("b")}
@@ -82,3 +108,18 @@ def test_calls_timed_in_turns_give_one_median_per_round_each():
     assert {name: len(times) for name, times in rounds.items()} == {"a": 2, "b": 2}
     assert all(t >= 0 for times in rounds.values() for t in times)
     assert order == ["a"] * 13 + ["b"] * 13 + ["a"] * 13 + ["b"] * 13  # 10 warm-up + 3 each
+
+
+def test_the_bare_camera_renders_the_perception_shards_own_views():
+    """perception_vs_raw_camera compares a shard with bare renders of the same views."""
+    plain = as_dict(load_config(["scale=smoke"]))
+    units.init_worker(plain)
+    try:
+        shard = units.perception_shard(1)
+        views = units.perception_views(1)
+        assert np.array_equal(
+            np.asarray([pose for *_, pose in views], np.float32), shard["gate_pose"]
+        )
+        assert collect_speed.raw_camera_on_shard(1)() == len(shard["images"]) == len(views)
+    finally:
+        units.close_worker()

@@ -78,8 +78,12 @@ def sample_perception_pose(
     return position, rpy, pose
 
 
-def perception_shard(index: int) -> dict[str, np.ndarray]:
-    """`shard_size` images around the gates of one freshly drawn noisy track."""
+def perception_views(index: int) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """Shard `index`'s camera poses (position, rpy, gate pose), one per image, drawn on its
+    own noisy track, which this process's world is reset to.
+
+    Why apart from the rendering: the draws depend on the shard's seed alone, so `make bench`
+    can render the very same views with a bare `getCameraImage` beside the whole shard."""
     cfg, world = _WORKER["cfg"], _world()
     spec = cfg["collect"]["perception"]
     seed = cfg["collect"]["seed"]
@@ -94,23 +98,24 @@ def perception_shard(index: int) -> dict[str, np.ndarray]:
     world.park_vehicle()
     fov = math.radians(cfg["sim"]["camera"]["fov_deg"])
     count = min(spec["shard_size"], spec["images"] - index * spec["shard_size"])
-    images: list[np.ndarray] = []
-    poses: list[np.ndarray] = []
-    attitudes: list[np.ndarray] = []
-    while len(images) < count:
+    views: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+    while len(views) < count:
         gate = track.gates[int(rng.integers(len(track.gates)))]
         sample = sample_perception_pose(rng, gate, spec, fov)
-        if sample is None:
-            continue
-        position, rpy, pose = sample
-        images.append(world.render_from(position, rpy))
-        poses.append(pose)
-        attitudes.append(rpy[:2])
+        if sample is not None:
+            views.append(sample)
+    return views
+
+
+def perception_shard(index: int) -> dict[str, np.ndarray]:
+    """`shard_size` images around the gates of one freshly drawn noisy track."""
+    world = _world()
+    views = perception_views(index)
     return {
-        "images": np.stack(images),
-        "gate_pose": np.asarray(poses, dtype=np.float32),
-        "attitude": np.asarray(attitudes, dtype=np.float32),
-        "episode": np.full(count, index, dtype=np.int32),
+        "images": np.stack([world.render_from(position, rpy) for position, rpy, _ in views]),
+        "gate_pose": np.asarray([pose for _, _, pose in views], dtype=np.float32),
+        "attitude": np.asarray([rpy[:2] for _, rpy, _ in views], dtype=np.float32),
+        "episode": np.full(len(views), index, dtype=np.int32),
     }
 
 
