@@ -93,14 +93,14 @@ def runs(uri: str, stage: str) -> list:
 
 
 def stop_at(stage: str, overrides: list[str], uri: str, signum, delay: float, log: Path):
-    """Start `python -m pipeline.<stage>`, send `signum` `delay` s after its run opens.
+    """Start `python -m pipeline.stages.<stage>`, send `signum` `delay` s after its run opens.
 
     Returns (run id or None, exit status, whether the signal landed before the stage ended)."""
     env = {**os.environ, "MLFLOW_TRACKING_URI": uri}
     module = {"train-vae": "train_vae", "train-ensemble": "train_ensemble"}.get(stage, stage)
     with open(log, "w") as out:
         proc = subprocess.Popen(
-            [sys.executable, "-m", f"pipeline.{module}", *overrides],
+            [sys.executable, "-m", f"pipeline.stages.{module}", *overrides],
             cwd=PROJECT_ROOT,
             env=env,
             stdout=out,
@@ -125,6 +125,9 @@ def check_stopped(stage: str, uri: str, run_id, status: int, signum, landed: boo
         stage, {"stops": 0, "landed": 0, "after_work": 0, "recovered": 0, "equal": 0}
     )
     tally["stops"] += 1
+    # A stage that never opened its run was not stopped at all (a wrong module path once
+    # made every stop land on a process that had already failed): that is a failure.
+    assert run_id is not None, f"{stage} opened no MLflow run: {log.read_text()[-2000:]}"
     state = MlflowClient(uri).get_run(run_id).info.status if run_id else None
     if not landed or state == "FINISHED":  # the stage's work was done (Python restores the
         tally["after_work"] += 1  # default handler while the interpreter shuts down)
