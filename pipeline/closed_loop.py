@@ -161,6 +161,7 @@ def init_worker(
     heads: dict[tuple[str, tuple[str, ...], int], dict],
     specs: dict[str, ModelSpec],
 ) -> None:
+    _WORKER["threads"] = torch.get_num_threads()  # an inline pool gives them back at its end
     torch.set_num_threads(1)
     _WORKER["plain"] = plain
     _WORKER["envs"] = [DroneRacingEnv(plain)]  # grown to the largest fleet flown
@@ -186,9 +187,13 @@ def init_worker(
 
 
 def close_worker() -> None:
-    """Closes this process's worlds and forgets its models (the inline pool's end)."""
+    """Closes this process's worlds, forgets its models and gives back torch's threads (the
+    inline pool's end: a stage that flies inline and then trains, such as dagger or study
+    with one worker, must not train on one thread)."""
     for env in _WORKER.get("envs", []):
         env.close()
+    if "threads" in _WORKER:
+        torch.set_num_threads(_WORKER["threads"])
     _WORKER.clear()
 
 

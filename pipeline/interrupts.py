@@ -9,7 +9,17 @@ which `received()` still lets the caller recognise.
 
 from __future__ import annotations
 
+import os
 import signal
+import sys
+import threading
+
+# Why a deadline: the unwinding runs other libraries' cleanup (MLflow joins its
+# system-metrics thread without a timeout), and an exception raised at an arbitrary point can
+# leave a lock held that such cleanup then waits on for ever (seen once in 20 fault-test stops
+# of train-ensemble). Past the deadline the process exits as a hard kill would, and the next
+# stage run of the scale marks its run KILLED; files are only ever renamed once complete.
+UNWIND_DEADLINE_S = 30.0
 
 _received: signal.Signals | None = None
 
@@ -23,7 +33,21 @@ def _raise_interrupted(signum: int, frame) -> None:
     first = _received is None
     _received = signal.Signals(signum)
     if first:  # a second signal during the unwinding must not cut the cleanup short
+        deadline = threading.Timer(UNWIND_DEADLINE_S, _exit_now, (_received,))
+        deadline.daemon = True
+        deadline.start()
         raise Interrupted(_received.name)
+
+
+def _exit_now(signum: signal.Signals) -> None:
+    print(
+        f"error: stopped by {signum.name}; its cleanup did not end within {UNWIND_DEADLINE_S:g} s, "
+        "so the process exits now: the next stage run marks its MLflow run KILLED, and nothing "
+        "half-written was kept: run the same command again to resume or redo it",
+        file=sys.stderr,
+        flush=True,
+    )
+    os._exit(128 + int(signum))
 
 
 def install() -> None:

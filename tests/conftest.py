@@ -33,6 +33,18 @@ def pytest_collection_modifyitems(config, items) -> None:
             item.add_marker(pytest.mark.slow)
 
 
+@pytest.fixture(autouse=True)
+def torch_threads():
+    """Each test leaves torch's thread count as it found it: the benchmarks' latency helpers
+    and inline pools set one thread, and an in-process training after them would differ from
+    the same training in a fresh stage process (the fault tests compare the two)."""
+    import torch
+
+    threads = torch.get_num_threads()
+    yield
+    torch.set_num_threads(threads)
+
+
 @pytest.fixture
 def cfg():
     return load_config(["scale=smoke"])

@@ -134,13 +134,18 @@ def check_stopped(stage: str, uri: str, run_id, status: int, signum, landed: boo
         return
     tally["landed"] += 1
     text = log.read_text()
+    seen = f"{signum.name}: exit {status}, run {state}; the log ends: {text[-2000:]}"
     if signum == signal.SIGTERM:
-        assert status == 128 + signal.SIGTERM, text[-2000:]
-        assert "stopped by SIGTERM" in text and "Traceback" not in text, text[-2000:]
-        assert state in (None, "KILLED")
+        assert status == 128 + signal.SIGTERM, seen
+        assert "stopped by SIGTERM" in text and "Traceback" not in text, seen
+        if "cleanup did not end" in text:  # past interrupts.UNWIND_DEADLINE_S: as a SIGKILL
+            tally["past_deadline"] = tally.get("past_deadline", 0) + 1
+            assert state in (None, "RUNNING"), seen
+        else:
+            assert state in (None, "KILLED"), seen
     else:
-        assert status == -signal.SIGKILL
-        assert state in (None, "RUNNING")  # nothing could close it; the rerun marks it KILLED
+        assert status == -signal.SIGKILL, seen
+        assert state in (None, "RUNNING"), seen  # nothing closed it; the rerun marks it KILLED
 
 
 def check_recovered(stage: str, uri: str, run_id, folder: Path, equal: bool, detail="") -> None:
