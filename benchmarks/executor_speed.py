@@ -1,6 +1,6 @@
 """executor=ray (a local instance of 2 CPUs) against the local process pool, in the same run.
 
-Each executor configuration starts one pool (its workers started and their worlds built), is
+Each executor configuration starts one pool (its workers spawned and their worlds built), is
 warmed up with two flights per worker, and then flies the same batch of expert flights (one
 lap, nominal and noisy tracks) through the pool `closed_loop.run_jobs` uses. The pools of a
 comparison stay open side by side and take turns, batch after batch, so each ratio is a median

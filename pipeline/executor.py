@@ -51,19 +51,10 @@ class _Inline:
 
 
 class _Processes:
-    """The local default: `workers` processes, each with its own world.
-
-    Forked from a fork server rather than spawned: a spawned worker imports torch, TorchRL,
-    PyFlyt and MLflow afresh (about 7 s of CPU each here), the server imports the init's
-    module once, before any world, thread pool or tensor exists, and every worker of every
-    later pool of this process is forked from it. Nothing is inherited from the stage's own
-    process (unlike plain fork): `init` builds each worker's world, threads and seeds.
-    """
+    """The local default: `workers` spawned processes, each with its own world."""
 
     def __init__(self, workers: int, init: Callable[..., None], init_args: tuple) -> None:
-        context = multiprocessing.get_context("forkserver")
-        context.set_forkserver_preload([init.__module__])  # read only when the server starts
-        self.pool = context.Pool(workers, init, init_args)
+        self.pool = multiprocessing.get_context("spawn").Pool(workers, init, init_args)
 
     def imap(self, fn: Callable[[Unit], Any], units: Iterable[Unit]) -> Iterator[Located]:
         return self.pool.imap(functools.partial(_located, fn), units)

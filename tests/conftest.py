@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import contextlib
-import multiprocessing
-import multiprocessing.forkserver
 import os
 from pathlib import Path
 
@@ -16,12 +14,6 @@ from pipeline.config import as_dict, load_config
 # Stage runs log system metrics every 10 s by default; smoke runs are shorter than that.
 os.environ.setdefault("MLFLOW_SYSTEM_METRICS_SAMPLING_INTERVAL", "1")
 
-
-# The local pools' fork server (pipeline.executor) starts once for the session with every
-# worker module loaded, so that each of the suite's pools forks its workers instead of
-# importing torch, TorchRL and MLflow again (the server is what a stage's first pool starts).
-multiprocessing.set_forkserver_preload(["pipeline.closed_loop", "pipeline.data.units"])
-multiprocessing.forkserver.ensure_running()
 
 # A test that needs one of these runs real stages at smoke scale: marked slow (make test-fast).
 STAGE_FIXTURES = {"smoke_data", "smoke_models", "mlflow_store"}
