@@ -27,7 +27,7 @@ from contextlib import ExitStack
 from typing import Any
 
 from benchmarks import timing
-from pipeline import closed_loop, executor
+from pipeline import executor, flight_worker
 
 WORKERS = 2
 
@@ -46,8 +46,8 @@ def run(plain: dict[str, Any], flights: int = 12, units: int = 400, repeats: int
     one_lap = {**plain, "track": {**plain["track"], "laps": 1}}
     settings = {kind: {**one_lap, "executor": kind} for kind in ("local", "ray")}
     levels = [[0.0, 0.0], [1.0, 2.0]]
-    jobs = closed_loop.make_jobs(["expert"], levels, flights // len(levels), 1, seed=7)
-    warmup = closed_loop.make_jobs(["expert"], levels, WORKERS, 1, seed=8)
+    jobs = flight_worker.make_jobs(["expert"], levels, flights // len(levels), 1, seed=7)
+    warmup = flight_worker.make_jobs(["expert"], levels, WORKERS, 1, seed=8)
     pools: dict[str, Any] = {}
     first: dict[str, float] = {}  # seconds to a fresh pool's first flight
     started: dict[str, float] = {}  # seconds to the end of its warm-up
@@ -58,19 +58,19 @@ def run(plain: dict[str, Any], flights: int = 12, units: int = 400, repeats: int
             executor.worker_pool(
                 settings[kind],
                 workers,
-                closed_loop.init_worker,
+                flight_worker.init_worker,
                 (settings[kind], None, {}, {}),
-                closed_loop.close_worker,
+                flight_worker.close_worker,
             )
         )
-        for _ in pools[name].imap(closed_loop.run_fleet, closed_loop.fleets(warmup, 1)):
+        for _ in pools[name].imap(flight_worker.run_fleet, flight_worker.fleets(warmup, 1)):
             first[name] = first.get(name) or time.perf_counter() - begin
         started[name] = time.perf_counter() - begin
 
     def batch_s(name: str) -> float:
         begin = time.perf_counter()
-        units = closed_loop.fleets(jobs, 1)
-        assert sum(1 for _ in pools[name].imap(closed_loop.run_fleet, units)) == len(jobs)
+        units = flight_worker.fleets(jobs, 1)
+        assert sum(1 for _ in pools[name].imap(flight_worker.run_fleet, units)) == len(jobs)
         return time.perf_counter() - begin
 
     def take_turns(a: str, b: str) -> tuple[dict[str, float], float]:

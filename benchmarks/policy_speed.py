@@ -14,12 +14,13 @@ from omegaconf import DictConfig
 from tensordict.nn import TensorDictModule
 
 from benchmarks.timing import median_ratio, median_seconds_in_turns, take_turns
-from pipeline import closed_loop
+from pipeline import closed_loop, flight_worker
 from pipeline.config import as_dict
 from pipeline.data.normalisation import RangeNormaliser
 from pipeline.errors import StageInputError
 from pipeline.models.cmvae import CMVAE
 from pipeline.models.mixture import mixture_moments
+from pipeline.models.payloads import build_head, cmvae_from_payload
 from pipeline.models.policies import PolicyEnsemble, bc_mlp
 from pipeline.models.predictive import (
     LATENT,
@@ -28,7 +29,6 @@ from pipeline.models.predictive import (
     PredictivePolicy,
     policy_for,
 )
-from pipeline.models.store import build_head, cmvae_from_payload
 from pipeline.sim.env import DroneRacingEnv, RacingFleet
 from pipeline.sim.rollout import fly, fly_fleet
 
@@ -342,7 +342,7 @@ def gates_per_policy_ms(cfg: DictConfig) -> dict[str, float]:
     encoder = cmvae_from_payload(encoder_payload)
     head = build_head(heads[("ensemble", LATENT, 0)])
     norm = RangeNormaliser.from_cfg(plain["normalisation"]["commands"])
-    job = closed_loop.make_jobs(["BCE"], [cfg.eval.levels[0]], 1, 1, cfg.eval.seed)[0]
+    job = flight_worker.make_jobs(["BCE"], [cfg.eval.levels[0]], 1, 1, cfg.eval.seed)[0]
     env = DroneRacingEnv(plain)
     env.radius_noise, env.height_noise = job.radius_noise, job.height_noise
     out = {}

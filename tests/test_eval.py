@@ -7,7 +7,7 @@ import mlflow
 import numpy as np
 import pytest
 
-from pipeline import closed_loop
+from pipeline import closed_loop, flight_worker
 from pipeline.config import ConfigError, load_config
 from pipeline.errors import StageInputError
 from pipeline.models import store
@@ -92,9 +92,9 @@ def flight_rows(endings, steps=90, hz=30.0, rise_s=None):
 def test_fleets_group_jobs_of_one_model_seed_and_level_in_job_order():
     """Size 1 is job order; larger fleets hold one model, training seed and level, at most
     `size` jobs, each fleet where its first job stands; every job flies once."""
-    jobs = closed_loop.make_jobs(["expert", "BC"], [[0, 0], [1, 2]], 3, 1, seed=0, policy_seeds=2)
-    assert closed_loop.fleets(jobs, 1) == [(job,) for job in jobs]
-    groups = closed_loop.fleets(jobs, 2)
+    jobs = flight_worker.make_jobs(["expert", "BC"], [[0, 0], [1, 2]], 3, 1, seed=0, policy_seeds=2)
+    assert flight_worker.fleets(jobs, 1) == [(job,) for job in jobs]
+    groups = flight_worker.fleets(jobs, 2)
     flown = [job for group in groups for job in group]
     assert len(flown) == len(jobs) and set(flown) == set(jobs)
     assert all(len({(j.model, j.seed, j.level) for j in group}) == 1 for group in groups)
@@ -182,7 +182,7 @@ def test_fleets_of_two_fly_the_jobs_in_order_and_the_expert_as_alone(smoke_model
     specs = closed_loop.model_specs(cfg)
     with tracking_uri(smoke_models["uri"]):
         encoder, heads, _ = closed_loop.load_trained(cfg, specs)
-    jobs = closed_loop.make_jobs(list(cfg.eval.models), [[1.5, 2.5]], 2, 1, cfg.eval.seed)
+    jobs = flight_worker.make_jobs(list(cfg.eval.models), [[1.5, 2.5]], 2, 1, cfg.eval.seed)
     jobs = [replace(job, record=True) for job in jobs]  # DAgger's visited frames too
     flown, threads = {}, torch.get_num_threads()
     for size in (1, 2):
@@ -191,7 +191,7 @@ def test_fleets_of_two_fly_the_jobs_in_order_and_the_expert_as_alone(smoke_model
             flown[size] = list(closed_loop.run_jobs(plain, jobs, 1, encoder, heads, specs))
         finally:
             torch.set_num_threads(threads)
-        assert not closed_loop._WORKER, "the inline pool left its worlds open"
+        assert not flight_worker._WORKER, "the inline pool left its worlds open"
     assert [r.job for r in flown[1]] == [r.job for r in flown[2]] == jobs
     for alone, together in zip(flown[1], flown[2]):
         a, b = alone.flight.positions, together.flight.positions
@@ -236,11 +236,13 @@ def test_a_bc_flies_on_the_latent_it_trained_on_whatever_the_run_says(trained, f
         "state_dict": bc_mlp(vae["latent_dim"], [8], 4).state_dict(),
     }
     torch.manual_seed(0)
-    closed_loop.init_worker(plain, encoder, {("bc", LATENT, 0): head}, closed_loop.model_specs(cfg))
+    flight_worker.init_worker(
+        plain, encoder, {("bc", LATENT, 0): head}, closed_loop.model_specs(cfg)
+    )
     try:
-        assert closed_loop._WORKER["policies"][("BC", 0)][0].propagation == flown
+        assert flight_worker._WORKER["policies"][("BC", 0)][0].propagation == flown
     finally:
-        closed_loop.close_worker()
+        flight_worker.close_worker()
 
 
 def test_table1_takes_the_papers_value_of_each_level_not_of_its_position(cfg):

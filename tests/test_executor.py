@@ -17,7 +17,7 @@ from pathlib import Path
 import mlflow
 import pytest
 
-from pipeline import closed_loop, executor
+from pipeline import closed_loop, executor, flight_worker
 from pipeline.config import as_dict, load_config
 from pipeline.data.schema import content_hash
 from pipeline.stages import collect
@@ -140,7 +140,7 @@ def test_a_killed_ray_worker_is_restarted_and_its_flight_flown_again(smoke_model
     with tracking_uri(smoke_models["uri"]):
         encoder, heads, _ = closed_loop.load_trained(cfg, specs)
     protocol = closed_loop.Protocol.of_eval(cfg)
-    jobs = closed_loop.make_jobs(
+    jobs = flight_worker.make_jobs(
         list(cfg.eval.models), [[1.5, 2.5]], protocol.tracks, protocol.trials, protocol.seed
     )
     plain = as_dict(cfg)

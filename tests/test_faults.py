@@ -128,7 +128,7 @@ def check_stopped(stage: str, uri: str, run_id, status: int, signum, landed: boo
     # A stage that never opened its run was not stopped at all (a wrong module path once
     # made every stop land on a process that had already failed): that is a failure.
     assert run_id is not None, f"{stage} opened no MLflow run: {log.read_text()[-2000:]}"
-    state = MlflowClient(uri).get_run(run_id).info.status if run_id else None
+    state = MlflowClient(uri).get_run(run_id).info.status
     if not landed or state == "FINISHED":  # the stage's work was done (Python restores the
         tally["after_work"] += 1  # default handler while the interpreter shuts down)
         return
@@ -140,18 +140,19 @@ def check_stopped(stage: str, uri: str, run_id, status: int, signum, landed: boo
         assert "stopped by SIGTERM" in text and "Traceback" not in text, seen
         if "cleanup did not end" in text:  # past interrupts.UNWIND_DEADLINE_S: as a SIGKILL
             tally["past_deadline"] = tally.get("past_deadline", 0) + 1
-            assert state in (None, "RUNNING"), seen
+            assert state == "RUNNING", seen
         else:
-            assert state in (None, "KILLED"), seen
+            assert state == "KILLED", seen
     else:
         assert status == -signal.SIGKILL, seen
-        assert state in (None, "RUNNING"), seen  # nothing closed it; the rerun marks it KILLED
+        assert state == "RUNNING", seen  # nothing closed it; the rerun marks it KILLED
 
 
-def check_recovered(stage: str, uri: str, run_id, folder: Path, equal: bool, detail="") -> None:
+def check_recovered(
+    stage: str, uri: str, run_id: str, folder: Path, equal: bool, detail=""
+) -> None:
     """After the rerun: the stopped run is not RUNNING, no .tmp stays, outputs equal."""
-    if run_id is not None:
-        assert MlflowClient(uri).get_run(run_id).info.status in ("KILLED", "FINISHED")
+    assert MlflowClient(uri).get_run(run_id).info.status in ("KILLED", "FINISHED")
     assert not [p for p in folder.rglob("*.tmp")], list(folder.rglob("*.tmp"))
     assert not [r for r in runs(uri, stage) if r.info.status == "RUNNING"]
     TALLY[stage]["recovered"] += 1

@@ -12,7 +12,7 @@ from pipeline.data.dataset import images_to_tensor
 from pipeline.data.normalisation import RangeNormaliser
 from pipeline.data.schema import open_dataset
 from pipeline.errors import StageInputError
-from pipeline.models import registry, store
+from pipeline.models import payloads, registry, store
 from pipeline.models.predictive import LATENT, ModelSpec, policy_for
 from tests.conftest import tracking_uri
 
@@ -34,7 +34,7 @@ def test_flying_policy_by_alias_flies_like_its_run(smoke_models, frames, kind):
         assert run.data.tags["stage"] == "train-ensemble" and run.data.tags["policy"] == kind
         out = mlflow.pyfunc.load_model(uri).predict(frames)
         _, payload = store.load_policy_payload(cfg, kind, LATENT, run_id)
-        encoder = store.cmvae_from_payload(
+        encoder = payloads.cmvae_from_payload(
             store.load_cmvae_payload(cfg, run.data.params["lineage.vae_run_id"])[0]
         )
     ensemble = kind == "ensemble"
@@ -45,7 +45,9 @@ def test_flying_policy_by_alias_flies_like_its_run(smoke_models, frames, kind):
         cfg.eval.members if ensemble else 1,
     )
     commands = RangeNormaliser(**payload["commands_range"])
-    policy = policy_for(encoder, store.build_head(payload), spec, commands, to_python(cfg.policy))
+    policy = policy_for(
+        encoder, payloads.build_head(payload), spec, commands, to_python(cfg.policy)
+    )
     policy.reseed(cfg.policy.seed)
     action, total, _, epistemic, _ = policy(torch.from_numpy(frames).movedim(-1, -3))
     np.testing.assert_allclose(out["command"], action.numpy(), rtol=1e-5, atol=1e-6)
@@ -61,7 +63,7 @@ def test_cmvae_by_alias_encodes_like_its_run(smoke_models, frames):
         mlflow.set_tracking_uri(smoke_models["uri"])
         out = mlflow.pyfunc.load_model("models:/drone-racing-cmvae@smoke-latest").predict(frames)
         run_id = store.registered_run("models:/drone-racing-cmvae@smoke-latest")
-        encoder = store.cmvae_from_payload(store.load_cmvae_payload(cfg, run_id)[0])
+        encoder = payloads.cmvae_from_payload(store.load_cmvae_payload(cfg, run_id)[0])
     mu, _ = encoder.encode(images_to_tensor(frames))
     np.testing.assert_allclose(out["mu"], mu.detach().numpy(), rtol=1e-5, atol=1e-6)
     assert out["gate_pose"].shape == (len(frames), 4)

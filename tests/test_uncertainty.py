@@ -120,8 +120,8 @@ def test_ensemble_vs_bc_script_agrees_with_the_stage(scored, capsys):
     from pipeline.config import load_config
     from pipeline.data.normalisation import RangeNormaliser
     from pipeline.data.schema import open_dataset
+    from pipeline.models.payloads import build_head, cmvae_from_payload
     from pipeline.models.predictive import LATENT, ModelSpec
-    from pipeline.models.store import build_head, cmvae_from_payload
     from pipeline.sim.geometry import COMMAND_FIELDS
 
     path = Path(__file__).parents[1] / "docs" / "analysis" / "ensemble_vs_bc.py"

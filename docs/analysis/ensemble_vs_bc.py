@@ -27,8 +27,8 @@ from pipeline import closed_loop, stats
 from pipeline.config import load_config, project_path, to_python
 from pipeline.data.normalisation import RangeNormaliser
 from pipeline.data.schema import heldout_name, open_dataset, require_dataset
+from pipeline.models.payloads import build_head, cmvae_from_payload
 from pipeline.models.predictive import LATENT, ModelSpec, PredictivePolicy
-from pipeline.models.store import build_head, cmvae_from_payload
 from pipeline.sim.geometry import COMMAND_FIELDS
 from pipeline.stages import uncertainty
 

@@ -22,7 +22,7 @@ from pipeline import tracking
 from pipeline.config import load_config
 from pipeline.data import schema
 from pipeline.data.dataset import images_to_tensor
-from pipeline.models import store
+from pipeline.models import payloads, store
 
 
 def boosting() -> HistGradientBoostingRegressor:
@@ -31,7 +31,7 @@ def boosting() -> HistGradientBoostingRegressor:
 
 def latent(run_id: str, images: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(mu, sigma) of q(z|x) for every frame, from the CM-VAE of a train-vae run."""
-    encoder = store.cmvae_from_payload(store.load_weights(run_id, store.CMVAE_WEIGHTS))
+    encoder = payloads.cmvae_from_payload(store.load_weights(run_id, store.CMVAE_WEIGHTS))
     mus, logvars = [], []
     with torch.no_grad():
         for start in range(0, len(images), 1024):

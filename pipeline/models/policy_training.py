@@ -25,13 +25,9 @@ from pipeline.models import plots, registry, training
 from pipeline.models.cmvae import CMVAE
 from pipeline.models.inputs import inputs_tag, policy_inputs
 from pipeline.models.mixture import mixture_moments
+from pipeline.models.payloads import cmvae_from_payload
 from pipeline.models.policy_module import PolicyModule, training_latent
-from pipeline.models.store import (
-    POLICY_WEIGHTS,
-    cmvae_from_payload,
-    load_cmvae_payload,
-    save_weights,
-)
+from pipeline.models.store import POLICY_WEIGHTS, load_cmvae_payload, save_weights
 from pipeline.sim.geometry import COMMAND_FIELDS, COMMAND_UNITS
 
 

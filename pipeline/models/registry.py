@@ -29,8 +29,8 @@ from mlflow.tracking import MlflowClient
 
 from pipeline.data.dataset import images_to_tensor
 from pipeline.data.normalisation import RangeNormaliser, physical_attitude
+from pipeline.models.payloads import build_head, cmvae_from_payload
 from pipeline.models.predictive import ModelSpec, policy_for
-from pipeline.models.store import build_head, cmvae_from_payload
 
 REGISTERED = {
     "cmvae": "drone-racing-cmvae",

@@ -1,7 +1,8 @@
 """Trained weights as MLflow artifacts: written once, loaded with `weights_only=True`.
 
-An artifact is a plain dict {"kind", "config", "state_dict", ...}; later stages find the run
-through MLflow (latest finished run of the stage and scale, or an explicit run id).
+An artifact is a plain dict {"kind", "config", "state_dict", ...} (`pipeline.models.payloads`
+builds the networks from it); later stages find the run through MLflow (latest finished run of
+the stage and scale, or an explicit run id).
 """
 
 from __future__ import annotations
@@ -17,9 +18,7 @@ from omegaconf import DictConfig
 
 from pipeline import tracking
 from pipeline.errors import StageInputError
-from pipeline.models.cmvae import CMVAE
 from pipeline.models.inputs import inputs_tag
-from pipeline.models.policies import PolicyEnsemble, bc_mlp
 
 WEIGHTS_DIR = "model"
 CMVAE_WEIGHTS = "cmvae.pt"  # artifact name of a train-vae run
@@ -89,31 +88,6 @@ def load_cmvae_payload(cfg: DictConfig, vae_run_id: str | None = None) -> tuple[
     """(weights payload, run id) of the latest finished train-vae run, or of `vae_run_id`."""
     run_id = find_run(cfg, "train-vae", vae_run_id, "make train-vae").info.run_id
     return load_weights(run_id, CMVAE_WEIGHTS), run_id
-
-
-def cmvae_from_payload(payload: dict) -> CMVAE:
-    """The CM-VAE of a saved weights payload, in eval mode."""
-    vae = payload["vae"]
-    # Payloads written before vae.decode_attitude existed estimate the gate pose only.
-    model = CMVAE(
-        vae["latent_dim"], vae["decoder"], vae["gate_head"], vae.get("decode_attitude", False)
-    )
-    model.load_state_dict(payload["state_dict"])
-    return model.eval()
-
-
-def build_head(payload: dict) -> torch.nn.Module:
-    """The policy network of a saved payload (weights_only artifact), in eval mode."""
-    policy = payload["policy"]
-    net: torch.nn.Module
-    if payload["kind"] == "bc":
-        net = bc_mlp(payload["latent_dim"], policy["hidden"], 4)
-    else:
-        net = PolicyEnsemble(
-            policy["members"], payload["latent_dim"], policy["hidden"], 4, policy["var_floor"]
-        )
-    net.load_state_dict(payload["state_dict"])
-    return net.eval()
 
 
 def load_policy_payload(

@@ -18,7 +18,7 @@ import mlflow
 import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
-from pipeline import cli, closed_loop, locking, tracking
+from pipeline import cli, closed_loop, flight_worker, locking, tracking
 from pipeline.config import ConfigError, as_dict, load_config, project_path
 from pipeline.data.schema import DatasetWriter, content_hash, open_dataset
 from pipeline.models import policy_training
@@ -44,7 +44,7 @@ def validate(cfg: DictConfig) -> None:
     specs = closed_loop.model_specs(load_config([f"eval.models=[{','.join(pilots)}]"]))
     if (
         not pilots
-        or closed_loop.EXPERT in pilots
+        or flight_worker.EXPERT in pilots
         or any(s.inputs != LATENT for s in specs.values())
     ):
         raise ConfigError(
@@ -57,13 +57,13 @@ def validate(cfg: DictConfig) -> None:
         raise ConfigError(f"dagger: {error}") from None
 
 
-def round_jobs(cfg: DictConfig, round_index: int) -> list[closed_loop.Job]:
+def round_jobs(cfg: DictConfig, round_index: int) -> list[flight_worker.Job]:
     spec = cfg.dagger
     jobs = []
     for p, pilot in enumerate(spec.pilots):
         for k in range(spec.episodes):
             jobs.append(
-                closed_loop.Job(
+                flight_worker.Job(
                     pilot,
                     0,
                     0,
@@ -81,7 +81,7 @@ def round_jobs(cfg: DictConfig, round_index: int) -> list[closed_loop.Job]:
 
 def fly_round(
     cfg, overrides, round_index, run_ids
-) -> tuple[list[closed_loop.FlightResult], dict[str, float]]:
+) -> tuple[list[flight_worker.FlightResult], dict[str, float]]:
     """The pilots' flights of one round, with their visited frames."""
     pilots = load_config([*overrides, f"eval.models=[{','.join(cfg.dagger.pilots)}]"])
     specs = closed_loop.model_specs(pilots)
@@ -98,7 +98,7 @@ def fly_round(
 
 
 def write_aggregate(
-    cfg: DictConfig, results: list[closed_loop.FlightResult], round_index: int
+    cfg: DictConfig, results: list[flight_worker.FlightResult], round_index: int
 ) -> dict[str, float]:
     """dagger.h5 := the frames of earlier rounds (round > 0) + this round's, written atomically."""
     path = aggregate_path(cfg)

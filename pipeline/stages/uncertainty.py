@@ -38,6 +38,7 @@ from pipeline.models.mixture import (
     mixture_moments,
     mixture_nll,
 )
+from pipeline.models.payloads import build_head, cmvae_from_payload
 from pipeline.models.predictive import (
     LATENT,
     ModelSpec,
@@ -52,7 +53,6 @@ from pipeline.models.quality import (
     reliability_curve,
     roc_curve,
 )
-from pipeline.models.store import build_head, cmvae_from_payload
 from pipeline.sim.geometry import COMMAND_FIELDS
 
 NOMINAL = "nominal"
