@@ -16,12 +16,16 @@ same code.
 - Ray against the local pool, two workers each: with worker start-up (start-up plus one batch;
   Ray's instance started beforehand, as a stage on a cluster joins a running one), goal >= 0.9x,
   and started pools;
-- per-unit overhead in ms: a unit that does nothing, through each executor's `imap`.
+- per-unit overhead in ms: a unit that does nothing, through each executor's `imap`;
+- a fresh process's way to its first flight (`worker_start`), which every spawned worker and
+  stage process pays: PyFlyt's numba-compiled controllers against the plain ones.
 """
 
 from __future__ import annotations
 
 import statistics
+import subprocess
+import sys
 import time
 from contextlib import ExitStack
 from typing import Any
@@ -30,6 +34,18 @@ from benchmarks import timing
 from pipeline import executor, flight_worker
 
 WORKERS = 2
+
+FIRST_FLIGHT = """
+import time
+start = time.perf_counter()
+{before}
+from pipeline import flight_worker
+from pipeline.config import as_dict, load_config
+plain = as_dict(load_config(["scale=smoke"]))
+flight_worker.init_worker(plain, None, {{}}, {{}})
+flight_worker.run_fleet(flight_worker.make_jobs(["expert"], [[1.0, 2.0]], 1, 1, seed=7))
+print(time.perf_counter() - start)
+"""
 
 
 def _no_world() -> None:
@@ -128,3 +144,29 @@ if __name__ == "__main__":
     from pipeline.config import as_dict, load_config
 
     print(json.dumps(run(as_dict(load_config())), indent=1))
+
+
+def worker_start(repeats: int = 3) -> dict[str, float]:
+    """Seconds from a fresh process's first import to the end of its first flight (one smoke
+    expert lap): with PyFlyt's numba-compiled controllers (PyFlyt imported before
+    `pipeline.sim`, which compiles them in that process) and with the plain ones that
+    `pipeline.sim` imports. The variants take turns; medians over `repeats` rounds."""
+
+    def measure(before: str) -> float:
+        script = FIRST_FLIGHT.format(before=before)
+        done = subprocess.run(
+            [sys.executable, "-c", script], capture_output=True, text=True, check=True
+        )
+        return float(done.stdout.split()[-1])
+
+    times = timing.take_turns(
+        {"compiled": lambda: measure("import PyFlyt.core"), "plain": lambda: measure("")},
+        repeats,
+    )
+    return {
+        "worker_first_flight_compiled_s": statistics.median(times["compiled"]),
+        "worker_first_flight_plain_s": statistics.median(times["plain"]),
+        "worker_first_flight_compiled_vs_plain": timing.median_ratio(
+            times["compiled"], times["plain"]
+        ),
+    }

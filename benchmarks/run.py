@@ -90,6 +90,7 @@ def main(overrides: list[str]) -> dict[str, float]:
         )
         timed("trained_policy", lambda: policy_speed.gates_per_policy_ms(cfg))
         timed("executor", lambda: executor_speed.run(plain))
+        timed("worker_start", executor_speed.worker_start)
         mlflow.log_metrics(results)
         mlflow.log_dict(results, "bench.json")
         rows = [goal_row(name, value) for name, value in results.items()]

@@ -73,6 +73,53 @@ def test_expert_flies_a_hard_noisy_track(world):
     assert w.gates_passed == len(track.gates)
 
 
+EXPERT_FLIGHT = """
+import sys
+import numpy as np
+{before}
+from pipeline.config import as_dict, load_config
+from pipeline.sim.factory import build_expert, build_track, build_world
+import PyFlyt.core.abstractions.pid as pid
+
+plain = as_dict(load_config(["scale=smoke"]))
+world, expert = build_world(plain), build_expert(plain)
+track = build_track(plain, 1.5, 2.5, seed=11)
+state = world.reset(track, laps=1, seed=11)
+expert.reset(track, state.position)
+states = []
+for _ in range(30 * 40):
+    result = world.step(expert.command(world.state()))
+    states.append(world.state().as_vector())
+    if result.ending is not None:
+        break
+np.save(sys.argv[1], np.array(states))
+print("jitclass" if hasattr(pid.PID, "class_type") else "plain")
+"""
+
+
+@pytest.mark.slow
+def test_pyflyt_without_numba_flies_the_compiled_trajectory_bit_for_bit(tmp_path):
+    """pipeline.sim imports PyFlyt with numba's JIT off; a process that imported PyFlyt first
+    gets its compiled controllers. Both fly the same expert flight to the last bit (every
+    state of every control step), and each really ran the variant it claims."""
+    import subprocess
+    import sys
+
+    kinds = {}
+    for name, before in (("compiled", "import PyFlyt.core"), ("plain", "")):
+        script = EXPERT_FLIGHT.format(before=before)
+        out = subprocess.run(
+            [sys.executable, "-c", script, str(tmp_path / f"{name}.npy")],
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout.split()
+        kinds[name] = out[-1]
+    assert kinds == {"compiled": "jitclass", "plain": "plain"}
+    compiled, plain = np.load(tmp_path / "compiled.npy"), np.load(tmp_path / "plain.npy")
+    assert len(compiled) > 100 and np.array_equal(compiled, plain)
+
+
 def test_camera_sees_the_gate_colour(world):
     w, plain = world
     w.reset(build_track(plain, 0.0, 0.0, seed=0), laps=1, seed=0)
