@@ -11,7 +11,7 @@ from pipeline import tracking
 from pipeline.config import ConfigError, load_config
 from pipeline.data.schema import content_hash
 from pipeline.errors import StageInputError
-from pipeline.models import store
+from pipeline.models import payloads, store
 from pipeline.models.cmvae import CMVAE, ChannelsLastMaxPool, gaussian_kl, vae_loss
 from pipeline.stages import train_vae
 from tests.conftest import dataset_inputs, tracking_uri
@@ -136,12 +136,36 @@ def test_training_run(smoke_models):
     }
 
 
+def test_unseen_gate_script_rebuilds_the_tracks_and_agrees_with_the_stage(smoke_models):
+    """docs/analysis/unseen_gate.py rebuilds every held-out frame's track from its seed: the
+    labels must be one of its gates' poses from the stored state, and its error on the frames
+    with nothing of the gate in the picture the one train-vae logged for them."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).parents[1] / "docs" / "analysis" / "unseen_gate.py"
+    spec = importlib.util.spec_from_file_location("unseen_gate", path)
+    assert spec is not None and spec.loader is not None
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    with tracking_uri(smoke_models["uri"]):
+        out = script.main(1.0, 2.0, None, smoke_models["overrides"])
+        metrics = mlflow.get_run(smoke_models["vae_run"]).data.metrics
+    assert out["label_vs_rebuilt"] < 1e-4  # float32 labels against float64 poses
+    unseen = metrics["heldout-1-2_gate_unseen_fraction"]
+    assert out["unseen"] > 0 and out["unseen"] == round(unseen * out["frames"])
+    for field, value in out["unseen_vs_label"].items():
+        logged = metrics[f"heldout-1-2_gate_mae_{field}_gate_unseen"]
+        assert value == pytest.approx(logged, rel=1e-4), field
+    assert out["behind"] > 0 and set(out["behind_vs_label"]) == {"r", "theta", "psi", "phi"}
+
+
 def test_checkpoint_round_trip_weights_only(smoke_models):
     with tracking_uri(smoke_models["uri"]):
         cfg = load_config(smoke_models["overrides"])
         payload, run_id = store.load_cmvae_payload(cfg)
-        model = store.cmvae_from_payload(payload)
-        again = store.cmvae_from_payload(store.load_cmvae_payload(cfg, run_id)[0])
+        model = payloads.cmvae_from_payload(payload)
+        again = payloads.cmvae_from_payload(store.load_cmvae_payload(cfg, run_id)[0])
     assert run_id == smoke_models["vae_run"]
     x = torch.rand(2, 3, 64, 64) * 2 - 1
     torch.testing.assert_close(model.encode(x), again.encode(x))
@@ -177,7 +201,7 @@ def test_a_cm_vae_decoding_the_attitude_trains_and_logs_its_error_per_level(
     run = mlflow.get_run(run_id)
     for name in ("val_attitude_mse", "val_attitude_mae_roll", "val_attitude_mae_pitch"):
         assert name in run.data.metrics, (name, sorted(run.data.metrics))
-    model = store.cmvae_from_payload(store.load_weights(run_id, store.CMVAE_WEIGHTS))
+    model = payloads.cmvae_from_payload(store.load_weights(run_id, store.CMVAE_WEIGHTS))
     assert model.decode_attitude
     path = smoke_data["paths"]["heldout-1.5-2.5"]
     with h5py.File(path) as file:
