@@ -39,7 +39,22 @@ def node_name() -> str:
     return socket.gethostname()
 
 
+_INIT_FAILURE: list[BaseException] = []  # a process-pool worker's failed init, raised by its units
+
+
+def _init_or_keep_failure(init: Callable[..., None], *init_args: Any) -> None:
+    """A local pool worker's init. multiprocessing.Pool starts a new worker in place of one
+    whose initializer raised, forever, so the stage would hang; the failure is kept instead
+    and raised by the worker's first unit, which fails the stage with the original error."""
+    try:
+        init(*init_args)
+    except Exception as error:
+        _INIT_FAILURE.append(error)
+
+
 def _located(fn: Callable[[Unit], Any], unit: Unit) -> Located:
+    if _INIT_FAILURE:
+        raise _INIT_FAILURE[0]
     return node_name(), fn(unit)
 
 
@@ -54,7 +69,9 @@ class _Processes:
     """The local default: `workers` spawned processes, each with its own world."""
 
     def __init__(self, workers: int, init: Callable[..., None], init_args: tuple) -> None:
-        self.pool = multiprocessing.get_context("spawn").Pool(workers, init, init_args)
+        self.pool = multiprocessing.get_context("spawn").Pool(
+            workers, _init_or_keep_failure, (init, *init_args)
+        )
 
     def imap(self, fn: Callable[[Unit], Any], units: Iterable[Unit]) -> Iterator[Located]:
         return self.pool.imap(functools.partial(_located, fn), units)

@@ -190,3 +190,32 @@ def test_ray_results_come_in_unit_order_and_no_worker_waits_for_a_slower_one():
     assert [unit for unit, _ in results] == units
     long_worker = results[0][1]
     assert all(pid != long_worker for _, pid in results[1:]), results
+
+
+FAILING_INIT = """
+from pipeline import executor, flight_worker
+from pipeline.config import as_dict, load_config
+
+plain = as_dict(load_config(["scale=smoke", "executor={executor}"]))
+# weights that do not fit the network they name: every worker's init raises
+broken = {{"vae": {{"latent_dim": 10, "decoder": "light", "gate_head": "unconstrained"}}}}
+broken["state_dict"] = {{}}
+jobs = flight_worker.make_jobs(["expert"], [[0.0, 0.0]], 2, 1, seed=7)
+init_args = (plain, broken, {{}}, {{}})
+with executor.worker_pool(plain, 2, flight_worker.init_worker, init_args) as pool:
+    list(pool.imap(flight_worker.run_fleet, flight_worker.fleets(jobs, 1)))
+"""
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["local", "ray"])
+def test_a_worker_whose_init_fails_fails_the_pool_with_its_error(name):
+    """multiprocessing.Pool replaces a worker whose initializer raised, forever: a stage
+    whose workers cannot build their networks hung. Its first unit now raises the init's error
+    (run in a subprocess, so that a hang fails the test instead of the suite)."""
+    script = FAILING_INIT.format(executor=name)
+    done = subprocess.run(
+        [sys.executable, "-c", script], capture_output=True, text=True, timeout=120
+    )
+    assert done.returncode != 0
+    assert "Missing key(s) in state_dict" in done.stderr.splitlines()[-1], done.stderr[-2000:]
