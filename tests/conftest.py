@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import importlib.util
 import os
 from pathlib import Path
 
@@ -103,3 +104,13 @@ def dataset_inputs(run) -> dict[tuple[str, str], str]:
         )
         for i in run.inputs.dataset_inputs
     }
+
+
+def analysis_script(name: str):
+    """docs/analysis/<name>.py as a module: the analysis scripts are files, not a package."""
+    path = Path(__file__).parents[1] / "docs" / "analysis" / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(name, path)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module

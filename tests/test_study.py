@@ -1,16 +1,14 @@
 """`make study` at smoke scale: several policy seeds, paired comparisons, flights table."""
 
 import csv
-import importlib.util
 import re
-from pathlib import Path
 
 import mlflow
 import pytest
 
 from pipeline.config import ConfigError
 from pipeline.stages import study
-from tests.conftest import tracking_uri
+from tests.conftest import analysis_script, tracking_uri
 
 MODELS = "eval.models=[expert,BC,BCE-UI1,BC-pose-vel]"
 LEVELS = "eval.levels=[[0.0,0.0],[1.5,2.5]]"
@@ -80,11 +78,7 @@ def test_study_tables_parse_with_numeric_columns(smoke_study):
 def test_paired_studies_script_gives_the_studys_own_comparison(smoke_study, capsys):
     """docs/analysis/paired_studies.py pairs flights.csv rows of two runs; on one run with
     itself it must give that study's comparisons.csv (same cells, bootstrap and p-value)."""
-    path = Path(__file__).parents[1] / "docs" / "analysis" / "paired_studies.py"
-    spec = importlib.util.spec_from_file_location("paired_studies", path)
-    assert spec is not None and spec.loader is not None
-    script = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(script)
+    script = analysis_script("paired_studies")
     run_id = smoke_study["result"].run_id
     with tracking_uri(smoke_study["uri"]):
         script.main(run_id, "BCE-UI1", run_id, "BC")

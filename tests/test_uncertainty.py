@@ -8,7 +8,7 @@ import pytest
 from pipeline.config import ConfigError
 from pipeline.errors import StageInputError
 from pipeline.stages import uncertainty
-from tests.conftest import tracking_uri
+from tests.conftest import analysis_script, tracking_uri
 
 METRICS = {
     "nll",
@@ -110,9 +110,6 @@ def test_ensemble_vs_bc_script_agrees_with_the_stage(scored, capsys):
     """docs/analysis/ensemble_vs_bc.py scores BC and the ensemble on the held-out frames: its
     ensemble on the latent mean must give the stage's RMSE of the `mean` propagation, and its
     BC on the latent mean the RMSE of the BC head applied to the encoder's mean by hand."""
-    import importlib.util
-    from pathlib import Path
-
     import numpy as np
     import torch
 
@@ -124,11 +121,7 @@ def test_ensemble_vs_bc_script_agrees_with_the_stage(scored, capsys):
     from pipeline.models.predictive import LATENT, ModelSpec
     from pipeline.sim.geometry import COMMAND_FIELDS
 
-    path = Path(__file__).parents[1] / "docs" / "analysis" / "ensemble_vs_bc.py"
-    spec = importlib.util.spec_from_file_location("ensemble_vs_bc", path)
-    assert spec is not None and spec.loader is not None
-    script = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(script)
+    script = analysis_script("ensemble_vs_bc")
     with tracking_uri(scored["uri"]):
         errors = script.main(scored["overrides"])
         cfg = load_config(scored["overrides"])

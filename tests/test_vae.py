@@ -14,7 +14,7 @@ from pipeline.errors import StageInputError
 from pipeline.models import payloads, store
 from pipeline.models.cmvae import CMVAE, ChannelsLastMaxPool, gaussian_kl, vae_loss
 from pipeline.stages import train_vae
-from tests.conftest import dataset_inputs, tracking_uri
+from tests.conftest import analysis_script, dataset_inputs, tracking_uri
 
 
 def test_kl_matches_torch_distributions():
@@ -140,14 +140,7 @@ def test_unseen_gate_script_rebuilds_the_tracks_and_agrees_with_the_stage(smoke_
     """docs/analysis/unseen_gate.py rebuilds every held-out frame's track from its seed: the
     labels must be one of its gates' poses from the stored state, and its error on the frames
     with nothing of the gate in the picture the one train-vae logged for them."""
-    import importlib.util
-    from pathlib import Path
-
-    path = Path(__file__).parents[1] / "docs" / "analysis" / "unseen_gate.py"
-    spec = importlib.util.spec_from_file_location("unseen_gate", path)
-    assert spec is not None and spec.loader is not None
-    script = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(script)
+    script = analysis_script("unseen_gate")
     with tracking_uri(smoke_models["uri"]):
         out = script.main(1.0, 2.0, None, smoke_models["overrides"])
         metrics = mlflow.get_run(smoke_models["vae_run"]).data.metrics
