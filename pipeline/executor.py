@@ -39,7 +39,7 @@ def node_name() -> str:
     return socket.gethostname()
 
 
-_INIT_FAILURE: list[BaseException] = []  # a process-pool worker's failed init, raised by its units
+_INIT_FAILURE: list[Exception] = []  # a process-pool worker's failed init, raised by its units
 
 
 def _init_or_keep_failure(init: Callable[..., None], *init_args: Any) -> None:

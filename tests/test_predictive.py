@@ -13,6 +13,14 @@ from pipeline.models.policies import PolicyEnsemble
 from pipeline.models.predictive import PredictivePolicy
 
 
+def untrained_parts(seed: int) -> tuple[CMVAE, PolicyEnsemble, RangeNormaliser]:
+    """An untrained encoder and small ensemble head drawn under `seed`, and command ranges."""
+    torch.manual_seed(seed)
+    encoder = CMVAE(10, "light", "unconstrained").eval()
+    head = PolicyEnsemble(5, 10, [32, 16], 4, 1e-4).eval()
+    return encoder, head, RangeNormaliser([-1, -3, -3, -1], [7, 3, 3, 1])
+
+
 @pytest.fixture
 def components():
     torch.manual_seed(0)
@@ -66,10 +74,7 @@ def looped_algorithm_1(policy: PredictivePolicy, pixels: torch.Tensor, z: torch.
 
 
 def test_batched_equals_looped():
-    torch.manual_seed(3)
-    encoder = CMVAE(10, "light", "unconstrained").eval()
-    head = PolicyEnsemble(5, 10, [32, 16], 4, 1e-4).eval()
-    norm = RangeNormaliser([-1, -3, -3, -1], [7, 3, 3, 1])
+    encoder, head, norm = untrained_parts(3)
     policy = PredictivePolicy(encoder, head, samples=5, members=5, commands=norm, seed=11)
     pixels = torch.randint(0, 255, (2, 3, 64, 64), dtype=torch.uint8)
     with torch.no_grad():
@@ -87,10 +92,7 @@ def test_batched_equals_looped():
 
 
 def test_samples_change_the_prediction_and_seed_fixes_it():
-    torch.manual_seed(4)
-    encoder = CMVAE(10, "light", "unconstrained").eval()
-    head = PolicyEnsemble(5, 10, [32, 16], 4, 1e-4).eval()
-    norm = RangeNormaliser([-1, -3, -3, -1], [7, 3, 3, 1])
+    encoder, head, norm = untrained_parts(4)
     pixels = torch.randint(0, 255, (3, 64, 64), dtype=torch.uint8)
     one = PredictivePolicy(encoder, head, 1, 5, norm, seed=0)(pixels)
     five = PredictivePolicy(encoder, head, 5, 5, norm, seed=0)(pixels)
@@ -108,10 +110,7 @@ def test_a_row_of_a_reseeded_batch_draws_what_it_draws_alone():
     """Reseeded with one seed per row (a fleet's flights), row k's latent samples are those of
     the same frame alone under seed k, whatever flies beside it; a seed count that is neither
     one nor the batch size is an error."""
-    torch.manual_seed(5)
-    encoder = CMVAE(10, "light", "unconstrained").eval()
-    head = PolicyEnsemble(5, 10, [32, 16], 4, 1e-4).eval()
-    norm = RangeNormaliser([-1, -3, -3, -1], [7, 3, 3, 1])
+    encoder, head, norm = untrained_parts(5)
     policy = PredictivePolicy(encoder, head, samples=5, members=5, commands=norm)
     mu, logvar = torch.randn(3, 10), torch.randn(3, 10)
     policy.reseed([7, 8, 9])
@@ -141,10 +140,7 @@ def test_sigma_points_are_exact_through_a_linear_map():
 
 
 def test_unscented_propagation_is_deterministic():
-    torch.manual_seed(6)
-    encoder = CMVAE(10, "light", "unconstrained").eval()
-    head = PolicyEnsemble(5, 10, [32, 16], 4, 1e-4).eval()
-    norm = RangeNormaliser([-1, -3, -3, -1], [7, 3, 3, 1])
+    encoder, head, norm = untrained_parts(6)
     pixels = torch.randint(0, 255, (3, 64, 64), dtype=torch.uint8)
     a = PredictivePolicy(encoder, head, 5, 5, norm, seed=0, propagation="unscented")(pixels)
     b = PredictivePolicy(encoder, head, 5, 5, norm, seed=99, propagation="unscented")(pixels)
