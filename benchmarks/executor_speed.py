@@ -138,14 +138,6 @@ def run(plain: dict[str, Any], flights: int = 12, units: int = 400, repeats: int
     }
 
 
-if __name__ == "__main__":
-    import json
-
-    from pipeline.config import as_dict, load_config
-
-    print(json.dumps(run(as_dict(load_config())), indent=1))
-
-
 def worker_start(repeats: int = 3) -> dict[str, float]:
     """Seconds from a fresh process's first import to the end of its first flight (one smoke
     expert lap): with PyFlyt's numba-compiled controllers (PyFlyt imported before
@@ -170,3 +162,11 @@ def worker_start(repeats: int = 3) -> dict[str, float]:
             times["compiled"], times["plain"]
         ),
     }
+
+
+if __name__ == "__main__":
+    import json
+
+    from pipeline.config import as_dict, load_config
+
+    print(json.dumps(run(as_dict(load_config())), indent=1))
