@@ -64,7 +64,9 @@ class CMVAEModel(PythonModel):
         self.gate_ranges = RangeNormaliser(**payload["gate_ranges"])
 
     @torch.no_grad()
-    def predict(self, context, model_input, params=None) -> dict[str, np.ndarray]:
+    def predict(
+        self, context, model_input: np.ndarray, params: dict | None = None
+    ) -> dict[str, np.ndarray]:
         mu, logvar = self.model.encode(images_to_tensor(_frames(model_input)))
         gate = self.gate_ranges.denormalise(self.model.gate_pose(mu))
         out = {"mu": mu.numpy(), "logvar": logvar.numpy(), "gate_pose": gate.numpy()}
@@ -87,7 +89,9 @@ class FlyingPolicy(PythonModel):
         self.policy.reseed(config["seed"])
 
     @torch.no_grad()
-    def predict(self, context, model_input, params=None) -> dict[str, np.ndarray]:
+    def predict(
+        self, context, model_input: np.ndarray, params: dict | None = None
+    ) -> dict[str, np.ndarray]:
         action, total, aleatoric, epistemic, induced = self.policy(
             _frames(model_input).movedim(-1, -3)
         )
@@ -108,7 +112,9 @@ class RegisteredModel(PythonModel):
         self.model = MODEL_CLASSES[settings["class"]]()
         self.model.load_context(context)
 
-    def predict(self, context, model_input, params=None) -> dict[str, np.ndarray]:
+    def predict(
+        self, context, model_input: np.ndarray, params: dict | None = None
+    ) -> dict[str, np.ndarray]:
         return self.model.predict(context, model_input, params)
 
 
