@@ -1,6 +1,10 @@
 """The CM-VAE: maths, shapes, and real smoke-scale training through MLflow."""
 
+import warnings
+from pathlib import Path
+
 import h5py
+import lightning as L
 import mlflow
 import numpy as np
 import pytest
@@ -11,7 +15,7 @@ from pipeline import tracking
 from pipeline.config import ConfigError, load_config
 from pipeline.data.schema import content_hash
 from pipeline.errors import StageInputError
-from pipeline.models import payloads, store
+from pipeline.models import payloads, store, training
 from pipeline.models.cmvae import CMVAE, ChannelsLastMaxPool, gaussian_kl, vae_loss
 from pipeline.stages import train_vae
 from tests.conftest import analysis_script, dataset_inputs, tracking_uri
@@ -173,6 +177,60 @@ def test_rerun_reuses_and_the_checkpoint_lives_in_the_run(smoke_models):
         artifacts = mlflow.MlflowClient().list_artifacts(smoke_models["vae_run"], "checkpoints")
     assert [a.path for a in artifacts] == ["checkpoints/best.ckpt"]
     assert not [f for f in folders if f.is_dir()]  # removed once the run finished
+    assert not [f for f in folders if f.name.endswith(".run_id")]  # and its run's marker
+
+
+class TinyRegression(L.LightningModule):
+    """One linear layer on a fixed seeded problem: a training run's plumbing in a second."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.layer = torch.nn.Linear(2, 1)
+
+    def training_step(self, batch, batch_idx):
+        x, y = batch
+        return torch.nn.functional.mse_loss(self.layer(x), y)
+
+    def validation_step(self, batch, batch_idx):
+        x, y = batch
+        self.log("val_loss", torch.nn.functional.mse_loss(self.layer(x), y))
+
+    def configure_optimizers(self):
+        return torch.optim.SGD(self.parameters(), lr=0.1)
+
+
+def test_a_training_that_does_not_resume_starts_from_an_empty_checkpoint_folder(mlflow_store):
+    """What an earlier attempt left (here a damaged last.ckpt and a stale best.ckpt) is
+    removed before Lightning sees the folder: no "exists and is not empty" warning, the best
+    checkpoint is the new training's, and the run's id is kept beside the folder, not in it."""
+    cfg = load_config(["scale=smoke"])
+    ckpt_dir = tracking.checkpoint_dir(cfg, "tiny")
+    ckpt_dir.mkdir(parents=True)
+    (ckpt_dir / "last.ckpt").write_bytes(b"cut short")
+    (ckpt_dir / "best.ckpt").write_bytes(b"an earlier training's")
+    generator = torch.Generator().manual_seed(0)
+    x = torch.randn(64, 2, generator=generator)
+    data = torch.utils.data.DataLoader(torch.utils.data.TensorDataset(x, x.sum(1, keepdim=True)))
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        with training.training_run(cfg, "test", "tiny") as session:
+            assert training.run_file(ckpt_dir).read_text() == session.run.info.run_id
+            session.fit(
+                TinyRegression(),
+                "val_loss",
+                1,
+                0,
+                "samples_per_s",
+                train_dataloaders=data,
+                val_dataloaders=data,
+            )
+            assert Path(session.best_path).name == "best.ckpt"
+            assert sorted(f.name for f in ckpt_dir.iterdir()) == ["best.ckpt", "last.ckpt"]
+    assert not [w for w in caught if "exists and is not empty" in str(w.message)]
+    assert not ckpt_dir.exists() and not training.run_file(ckpt_dir).exists()
+    run_id = session.run.info.run_id
+    artifacts = mlflow.MlflowClient().list_artifacts(run_id, "checkpoints")
+    assert [a.path for a in artifacts] == ["checkpoints/best.ckpt"]
 
 
 def test_bad_input(tmp_path, mlflow_store):

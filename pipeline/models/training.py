@@ -60,9 +60,6 @@ class Throughput(L.Callback):
         pl_module.log(self.metric, self.samples / seconds)
 
 
-RUN_FILE = "mlflow_run_id"  # beside a training's checkpoints: the run they belong to
-
-
 def adam(params, lr: float) -> torch.optim.Adam:
     """The optimiser of both trainings: Adam with its multi-tensor (`foreach`) update.
 
@@ -84,10 +81,16 @@ def auto_precision(requested: str) -> str:
     return "bf16-mixed" if torch.cpu._is_avx512_bf16_supported() else "32-true"
 
 
+def run_file(ckpt_dir: Path) -> Path:
+    """Where a training's MLflow run id is kept: beside its checkpoint folder, not in it, so
+    that Lightning finds a fresh training's folder empty (it warns about one that is not)."""
+    return ckpt_dir.with_name(ckpt_dir.name + ".run_id")
+
+
 def interrupted_run(ckpt_dir: Path) -> str | None:
     """The MLflow run an interrupted training was logging to, so that its resume continues
     that run (one metric history in the UI) rather than opening a second one."""
-    path = ckpt_dir / RUN_FILE
+    path = run_file(ckpt_dir)
     if not path.exists():
         return None
     try:
@@ -100,10 +103,19 @@ def interrupted_run(ckpt_dir: Path) -> str | None:
 
 
 def remember_run(ckpt_dir: Path, run_id: str) -> None:
-    ckpt_dir.mkdir(parents=True, exist_ok=True)
-    tmp = ckpt_dir / f"{RUN_FILE}.tmp"
+    path = run_file(ckpt_dir)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
     tmp.write_text(run_id)
-    os.replace(tmp, ckpt_dir / RUN_FILE)
+    os.replace(tmp, path)
+
+
+def discard_checkpoints(ckpt_dir: Path) -> None:
+    """A training that does not resume starts from an empty folder: what an earlier attempt
+    left (a damaged `last.ckpt`, or any checkpoint under `force=true`) is not its own, and
+    Lightning would otherwise save beside it as `best-v1.ckpt`."""
+    shutil.rmtree(ckpt_dir, ignore_errors=True)
+    run_file(ckpt_dir).unlink(missing_ok=True)
 
 
 def resume_point(ckpt_dir: Path, force: bool) -> str | None:
@@ -129,7 +141,7 @@ def archive_checkpoints(ckpt_dir: Path, best_path: str) -> None:
     through MLflow."""
     if best_path:
         mlflow.log_artifact(best_path, "checkpoints")
-    shutil.rmtree(ckpt_dir, ignore_errors=True)
+    discard_checkpoints(ckpt_dir)
 
 
 Module = TypeVar("Module", bound=L.LightningModule)
@@ -200,21 +212,21 @@ def training_run(
     An interrupted training with the same `name` resumes from its last checkpoint into the run it
     was logging to; a finished one leaves its best checkpoint in the run's artifacts."""
     ckpt_dir = tracking.checkpoint_dir(cfg, name)
-    resume = resume_point(ckpt_dir, cfg.force)
     tracking.setup(cfg)
-    with (
-        locking.exclusive(ckpt_dir.with_name(ckpt_dir.name + ".lock"), f"checkpoints {ckpt_dir}"),
-        tracking.stage_run(
+    with locking.exclusive(ckpt_dir.with_name(ckpt_dir.name + ".lock"), f"checkpoints {ckpt_dir}"):
+        resume = resume_point(ckpt_dir, cfg.force)
+        if resume is None:
+            discard_checkpoints(ckpt_dir)
+        with tracking.stage_run(
             cfg,
             stage,
             run_name=run_name,
             parent_run_id=parent_run_id,
             tags=tags,
             run_id=interrupted_run(ckpt_dir) if resume else None,
-        ) as run,
-    ):
-        remember_run(ckpt_dir, run.info.run_id)
-        mlflow.set_tag("resumed_from", resume or "none")
-        session = TrainingRun(cfg, run, ckpt_dir, resume)
-        yield session
-        archive_checkpoints(ckpt_dir, session.best_path)
+        ) as run:
+            remember_run(ckpt_dir, run.info.run_id)
+            mlflow.set_tag("resumed_from", resume or "none")
+            session = TrainingRun(cfg, run, ckpt_dir, resume)
+            yield session
+            archive_checkpoints(ckpt_dir, session.best_path)
