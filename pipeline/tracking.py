@@ -1,16 +1,17 @@
 """MLflow bookkeeping shared by every stage: where the store is and how a stage run is opened.
 
 Each stage runs inside `stage_run(cfg, "collect")`: experiment `tracking.experiment`, tags
-`stage`, `scale`, `git_commit`, `host` and `pid`, the resolved config flattened into params. An
-exception inside the block leaves the run FAILED (MLflow's ActiveRun does this on exit), a
-SIGTERM or SIGINT leaves it KILLED, and a run whose process died without closing it is marked
-KILLED by the next stage run of its scale on the same host.
+`stage`, `scale`, `git_commit`, `host`, `cpu` and `pid`, the resolved config flattened into
+params. An exception inside the block leaves the run FAILED (MLflow's ActiveRun does this on
+exit), a SIGTERM or SIGINT leaves it KILLED, and a run whose process died without closing it
+is marked KILLED by the next stage run of its scale on the same host.
 """
 
 from __future__ import annotations
 
 import contextlib
 import os
+import platform
 import shlex
 import socket
 import subprocess
@@ -129,6 +130,34 @@ def git_commit() -> str:
     return head + ("-dirty" if dirty else "")
 
 
+CPU_FLAGS_THAT_CHANGE_NUMBERS = ("avx2", "avx512f", "avx512_bf16", "amx_bf16")
+
+
+def cpu_kind(cpuinfo: Path = Path("/proc/cpuinfo")) -> str:
+    """The processor, e.g. `AMD EPYC (family 25 model 17 stepping 1; avx2 avx512f avx512_bf16)`.
+
+    Same seed, same kind: the same numbers bit for bit. The vector units (and with bf16 units
+    the CM-VAE's precision) choose torch's and NumPy's kernels, and so their rounding; a VM's
+    model name alone ("AMD EPYC") does not tell two generations apart."""
+    try:
+        first = cpuinfo.read_text().split("\n\n")[0]
+    except OSError:
+        return platform.processor() or platform.machine() or "unknown"
+    fields = dict(
+        (key.strip(), value.strip())
+        for key, _, value in (line.partition(":") for line in first.splitlines())
+    )
+    flags = set(fields.get("flags", "").split())
+    ident = " ".join(
+        f"{name} {fields[key]}"
+        for name, key in (("family", "cpu family"), ("model", "model"), ("stepping", "stepping"))
+        if key in fields
+    )
+    vector = " ".join(flag for flag in CPU_FLAGS_THAT_CHANGE_NUMBERS if flag in flags)
+    name = fields.get("model name") or platform.processor() or "unknown"
+    return f"{name} ({ident}; {vector or 'no avx2'})"
+
+
 def command_line() -> str:
     """How this process was started, e.g. `python -m pipeline.stages.eval scale=smoke`."""
     spec = getattr(sys.modules.get("__main__"), "__spec__", None)
@@ -164,6 +193,7 @@ def stage_run(
         "scale": cfg.scale.name,
         "git_commit": git_commit(),
         "host": socket.gethostname(),
+        "cpu": cpu_kind(),
         "pid": str(os.getpid()),
         "command": command_line()[:MAX_TAG_CHARS],
     }

@@ -142,9 +142,27 @@ def test_stage_run_tags_params_and_failure(mlflow_store):
     assert run.info.status == "FAILED"
     assert run.data.tags["stage"] == "collect" and run.data.tags["scale"] == "smoke"
     assert run.data.tags["git_commit"]
+    assert run.data.tags["cpu"] == tracking.cpu_kind()
     assert run.data.params["track.radius"] == "8.0"
     assert not any("/" in key for key in run.data.params)  # one parameter set, dotted keys
     assert run.data.tags["command"].split()[0] in ("pytest", "python")  # how it was started
     logged = mlflow.artifacts.load_text(f"runs:/{run.info.run_id}/config.yaml")
     assert OmegaConf.create(logged) == cfg
     assert tracking.latest_finished_run(cfg, "collect") is None
+
+
+def test_cpu_kind_names_the_generation_and_the_vector_units(tmp_path):
+    """Two processors of one /proc/cpuinfo: the first is read, only the flags that choose
+    kernels are kept, and a missing file falls back to what `platform` knows."""
+    core = (
+        "processor\t: {n}\nvendor_id\t: AuthenticAMD\ncpu family\t: 25\nmodel\t\t: 17\n"
+        "model name\t: AMD EPYC\nstepping\t: 1\nflags\t\t: fpu sse2 avx2 avx512f avx512_bf16\n"
+    )
+    cpuinfo = tmp_path / "cpuinfo"
+    cpuinfo.write_text(core.format(n=0) + "\n" + core.format(n=1).replace("avx512", "x"))
+    assert tracking.cpu_kind(cpuinfo) == (
+        "AMD EPYC (family 25 model 17 stepping 1; avx2 avx512f avx512_bf16)"
+    )
+    cpuinfo.write_text(core.format(n=0).replace(" avx2 avx512f avx512_bf16", ""))
+    assert tracking.cpu_kind(cpuinfo) == "AMD EPYC (family 25 model 17 stepping 1; no avx2)"
+    assert tracking.cpu_kind(tmp_path / "missing")
