@@ -10,6 +10,8 @@ is marked KILLED by the next stage run of its scale on the same host.
 from __future__ import annotations
 
 import contextlib
+import functools
+import importlib.metadata
 import os
 import platform
 import shlex
@@ -165,9 +167,23 @@ def command_line() -> str:
     return shlex.join([*head, *sys.argv[1:]])
 
 
+@functools.cache  # a process's packages do not change; reading them takes ~0.1 s
+def installed_packages() -> str:
+    """`name==version` of every installed distribution, sorted, after the Python version: with
+    the `cpu` tag, what a bit-for-bit rerun needs besides the commit and the config."""
+    versions = {
+        (dist.metadata["Name"] or "").lower(): dist.version
+        for dist in importlib.metadata.distributions()
+    }
+    lines = [f"{name}=={version}" for name, version in sorted(versions.items()) if name]
+    return "\n".join([f"# python {platform.python_version()}", *lines]) + "\n"
+
+
 def log_config(cfg: DictConfig) -> None:
-    """The resolved config once: as searchable params (dotted keys) and as `config.yaml`."""
+    """The resolved config once: as searchable params (dotted keys) and as `config.yaml`; the
+    installed packages as `environment.txt`."""
     mlflow.log_text(OmegaConf.to_yaml(cfg, resolve=True), "config.yaml")
+    mlflow.log_text(installed_packages(), "environment.txt")
     params = flatten(to_python(cfg))
     items = sorted(params.items())
     for start in range(0, len(items), MAX_PARAMS_PER_BATCH):

@@ -1,8 +1,10 @@
 import dataclasses
+import platform
 import typing
 
 import mlflow
 import pytest
+import torch
 from omegaconf import OmegaConf
 
 from pipeline import schema, tracking
@@ -148,6 +150,9 @@ def test_stage_run_tags_params_and_failure(mlflow_store):
     assert run.data.tags["command"].split()[0] in ("pytest", "python")  # how it was started
     logged = mlflow.artifacts.load_text(f"runs:/{run.info.run_id}/config.yaml")
     assert OmegaConf.create(logged) == cfg
+    packages = mlflow.artifacts.load_text(f"runs:/{run.info.run_id}/environment.txt").splitlines()
+    assert packages[0] == f"# python {platform.python_version()}"
+    assert f"torch=={torch.__version__}" in packages and f"mlflow=={mlflow.__version__}" in packages
     assert tracking.latest_finished_run(cfg, "collect") is None
 
 
