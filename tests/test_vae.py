@@ -217,10 +217,10 @@ def test_a_training_that_does_not_resume_starts_from_an_empty_checkpoint_folder(
             assert training.run_file(ckpt_dir).read_text() == session.run.info.run_id
             session.fit(
                 TinyRegression(),
-                "val_loss",
-                1,
-                0,
-                "samples_per_s",
+                monitor="val_loss",
+                epochs=1,
+                seed=0,
+                throughput="samples_per_s",
                 train_dataloaders=data,
                 val_dataloaders=data,
             )
