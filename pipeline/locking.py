@@ -1,4 +1,4 @@
-"""One writer at a time: an advisory lock file around a stage's outputs.
+"""One writer at a time: an advisory lock file around a stage's outputs (or a store's creation).
 
 Two `make collect` of one scale would otherwise write the same `<name>.h5.tmp`. The lock is
 `flock`, so it is released by the kernel when its holder dies, even by SIGKILL: a stale lock
@@ -18,13 +18,14 @@ from pipeline.errors import BusyError
 
 
 @contextlib.contextmanager
-def exclusive(path: Path, what: str) -> Iterator[None]:
-    """Hold the lock at `path` for the block; if another process holds it, a one-line error."""
+def exclusive(path: Path, what: str, wait: bool = False) -> Iterator[None]:
+    """Hold the lock at `path` for the block. If another process holds it: a one-line error, or
+    with `wait`, block until it lets go (for work of seconds that every process must see done)."""
     path.parent.mkdir(parents=True, exist_ok=True)
     fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
     try:
         try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            fcntl.flock(fd, fcntl.LOCK_EX | (0 if wait else fcntl.LOCK_NB))
         except BlockingIOError:
             holder = os.pread(fd, 200, 0).decode(errors="replace").strip() or "another process"
             raise BusyError(

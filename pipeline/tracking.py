@@ -30,7 +30,7 @@ from mlflow.entities import Run
 from mlflow.tracking import MlflowClient
 from omegaconf import DictConfig, OmegaConf
 
-from pipeline import interrupts
+from pipeline import interrupts, locking
 from pipeline.config import PROJECT_ROOT, to_python
 from pipeline.errors import StageInputError
 
@@ -80,10 +80,27 @@ def require_writable(uri: str) -> None:
             )
 
 
+def open_store(uri: str) -> MlflowClient:
+    """A client of the store at `uri`, whose tables one process at a time creates.
+
+    MLflow's tracking store migrates an empty database without a lock (in
+    `SqlAlchemyStore.__init__`), so processes opening one new sqlite store at once all migrate
+    it and some fail ('table metrics already exists', 'duplicate column name: step'):
+    two stages started together on a fresh clone, or a test polling a stage's store. Opening
+    it here first, under a lock beside the database, leaves the later openings nothing to do.
+    """
+    if not uri.startswith("sqlite:///"):
+        return MlflowClient(uri)
+    db = Path(uri[len("sqlite:///") :])
+    with locking.exclusive(db.with_name(db.name + ".lock"), f"the MLflow store {db}", wait=True):
+        return MlflowClient(uri)  # a client opens its store when made
+
+
 def setup(cfg: DictConfig) -> str:
     """Point MLflow at the project's store and make sure the experiment exists; returns its id."""
     uri = tracking_uri(cfg)
     require_writable(uri)
+    open_store(uri)
     mlflow.set_tracking_uri(uri)
     name = cfg.tracking.experiment
     experiment = mlflow.get_experiment_by_name(name)

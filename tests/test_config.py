@@ -1,6 +1,8 @@
 import dataclasses
+import multiprocessing
 import platform
 import typing
+from typing import Any
 
 import mlflow
 import pytest
@@ -154,6 +156,35 @@ def test_stage_run_tags_params_and_failure(mlflow_store):
     assert packages[0] == f"# python {platform.python_version()}"
     assert f"torch=={torch.__version__}" in packages and f"mlflow=={mlflow.__version__}" in packages
     assert tracking.latest_finished_run(cfg, "collect") is None
+
+
+def open_new_store(uri: str, start: Any, outcomes: Any) -> None:
+    start.wait()
+    try:
+        tracking.open_store(uri).search_experiments(max_results=1)
+        outcomes.put("opened")
+    except Exception as error:  # noqa: BLE001 - the test reports what each process met
+        outcomes.put(f"{type(error).__name__}: {str(error).splitlines()[0]}")
+
+
+def test_processes_opening_one_new_store_at_once_all_open_it(tmp_path):
+    """MLflow migrates an empty sqlite store without a lock: three processes released together
+    on one new store failed in 5 of 5 tries ('duplicate column name: step') before
+    `tracking.open_store` took its lock, as a stage and the test polling it once did in CI."""
+    processes = 3
+    context = multiprocessing.get_context("fork")
+    start, outcomes = context.Barrier(processes), context.Queue()
+    uri = f"sqlite:///{tmp_path / 'mlruns' / 'mlflow.db'}"
+    workers = [
+        context.Process(target=open_new_store, args=(uri, start, outcomes))
+        for _ in range(processes)
+    ]
+    for worker in workers:
+        worker.start()
+    met = [outcomes.get(timeout=120) for _ in workers]
+    for worker in workers:
+        worker.join(timeout=30)
+    assert met == ["opened"] * processes, met
 
 
 def test_cpu_kind_names_the_generation_and_the_vector_units(tmp_path):

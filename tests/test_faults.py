@@ -24,6 +24,7 @@ import numpy as np
 import pytest
 from mlflow.tracking import MlflowClient
 
+from pipeline import tracking
 from pipeline.config import PROJECT_ROOT
 from pipeline.data.schema import verify
 from pipeline.seeding import derive_seed
@@ -81,7 +82,7 @@ def store(folder: Path, copy_of: str | None = None) -> str:
 
 
 def runs(uri: str, stage: str) -> list:
-    client = MlflowClient(uri)
+    client = tracking.open_store(uri)  # polled while the stage may still be creating it
     experiment = client.get_experiment_by_name("drone-racing")
     if experiment is None:
         return []
