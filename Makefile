@@ -8,6 +8,7 @@ STAMP := $(VENV)/.installed-stamp
 
 .DEFAULT_GOAL := help
 UI_PORT ?= 5000
+UI_STORE = $${MLFLOW_TRACKING_URI:-sqlite:///$(CURDIR)/mlruns/mlflow.db}
 .PHONY: help setup all collect train-vae train-ensemble eval study ladder attitude dagger compare report figures sweep fly ui test test-fast bench lint clean-data
 
 help: ## list the targets
@@ -65,10 +66,10 @@ sweep: setup ## e.g. make sweep SWEEP="--param samples=1,3,5"
 figures: setup ## the README's pictures from the latest runs of SCALE -> docs/figures/
 	$(PY) -m pipeline.stages.figures scale=$(SCALE) $(ARGS)
 
+# The server would create a new store's tables without the stages' lock: it opens the store first.
 ui: setup ## MLflow UI of the project's store (MLFLOW_TRACKING_URI if set) on http://127.0.0.1:$(UI_PORT)
-	"$(VENV)/bin/mlflow" server \
-		--backend-store-uri "$${MLFLOW_TRACKING_URI:-sqlite:///$(CURDIR)/mlruns/mlflow.db}" \
-		--host 127.0.0.1 --port $(UI_PORT)
+	$(PY) -c 'import sys; from pipeline.tracking import open_store; open_store(sys.argv[1])' "$(UI_STORE)"
+	"$(VENV)/bin/mlflow" server --backend-store-uri "$(UI_STORE)" --host 127.0.0.1 --port $(UI_PORT)
 
 fly: setup ## fly the expert on seeded tracks (ARGS="track.radius_noise=1.5 track.height_noise=2.5")
 	$(PY) -m pipeline.stages.fly scale=$(SCALE) $(ARGS)
