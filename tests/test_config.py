@@ -2,7 +2,6 @@ import dataclasses
 import multiprocessing
 import platform
 import typing
-from typing import Any
 
 import mlflow
 import pytest
@@ -158,7 +157,7 @@ def test_stage_run_tags_params_and_failure(mlflow_store):
     assert tracking.latest_finished_run(cfg, "collect") is None
 
 
-def open_new_store(uri: str, start: Any, outcomes: Any) -> None:
+def open_new_store(uri: str, start: typing.Any, outcomes: typing.Any) -> None:
     start.wait()
     try:
         tracking.open_store(uri).search_experiments(max_results=1)
