@@ -38,40 +38,42 @@ MAX_PARAMS_PER_BATCH = 100
 MAX_TAG_CHARS = 8000  # MLflow's limit on a tag value
 
 
+SQLITE = "sqlite:///"
+
+
 def tracking_uri(cfg: DictConfig) -> str:
     """MLFLOW_TRACKING_URI wins; a relative sqlite path is taken from the project root."""
     uri = os.environ.get("MLFLOW_TRACKING_URI") or cfg.tracking.uri
-    prefix = "sqlite:///"
-    if uri.startswith(prefix) and not uri.startswith(prefix + "/"):
-        db_path = PROJECT_ROOT / uri[len(prefix) :]
+    if uri.startswith(SQLITE) and not uri.startswith(SQLITE + "/"):
+        db_path = PROJECT_ROOT / uri[len(SQLITE) :]
         db_path.parent.mkdir(parents=True, exist_ok=True)
-        uri = prefix + str(db_path)
+        uri = SQLITE + str(db_path)
     return uri
+
+
+def sqlite_database(uri: str) -> Path | None:
+    """The database file of a sqlite store's (absolute) URI; None for any other store."""
+    return Path(uri[len(SQLITE) :]) if uri.startswith(SQLITE) else None
 
 
 def artifact_root(uri: str) -> str | None:
     """Artifacts of a sqlite store go beside the database (`mlruns/artifacts`)."""
-    if uri.startswith("sqlite:///"):
-        return (Path(uri[len("sqlite:///") :]).parent / "artifacts").as_uri()
-    return None
+    db = sqlite_database(uri)
+    return (db.parent / "artifacts").as_uri() if db else None
 
 
 def checkpoint_dir(cfg: DictConfig, name: str) -> Path:
     """Lightning checkpoints of a training, kept beside the MLflow store they belong to."""
-    uri = tracking_uri(cfg)
-    root = (
-        Path(uri[len("sqlite:///") :]).parent
-        if uri.startswith("sqlite:///")
-        else PROJECT_ROOT / "mlruns"
-    )
+    db = sqlite_database(tracking_uri(cfg))
+    root = db.parent if db else PROJECT_ROOT / "mlruns"
     return root / "checkpoints" / cfg.scale.name / name
 
 
 def require_writable(uri: str) -> None:
     """Every stage writes runs: a read-only sqlite store is a one-line error up front."""
-    if not uri.startswith("sqlite:///"):
+    db = sqlite_database(uri)
+    if db is None:
         return
-    db = Path(uri[len("sqlite:///") :])
     for path in (db, db.parent):  # sqlite also writes its journal beside the database
         if path.exists() and not os.access(path, os.W_OK):
             raise StageInputError(
@@ -89,9 +91,9 @@ def open_store(uri: str) -> MlflowClient:
     two stages started together on a fresh clone, or a test polling a stage's store. Opening
     it here first, under a lock beside the database, leaves the later openings nothing to do.
     """
-    if not uri.startswith("sqlite:///"):
+    db = sqlite_database(uri)
+    if db is None:
         return MlflowClient(uri)
-    db = Path(uri[len("sqlite:///") :])
     with locking.exclusive(db.with_name(db.name + ".lock"), f"the MLflow store {db}", wait=True):
         return MlflowClient(uri)  # a client opens its store when made
 
