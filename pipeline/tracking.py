@@ -9,6 +9,7 @@ is marked KILLED by the next stage run of its scale on the same host.
 
 from __future__ import annotations
 
+import ast
 import contextlib
 import functools
 import importlib.metadata
@@ -336,6 +337,33 @@ def top_level_runs(cfg: DictConfig, stage: str, limit: int = 50) -> list[Run]:
         output_format="list",
     )
     return [r for r in runs if "mlflow.parentRunId" not in r.data.tags][:limit]
+
+
+def flown_models(run: Run) -> set[str]:
+    """The eval.models a study or eval run flew (its logged config)."""
+    return set(ast.literal_eval(run.data.params.get("eval.models", "[]")))
+
+
+def latest_by_kind(
+    cfg: DictConfig, stage: str, kinds: Mapping[str, set[str]]
+) -> dict[str, Run | None]:
+    """The newest top-level run of `stage` of each kind, a kind being marked by the models it
+    flew (`kinds`, e.g. `predictive.study_kinds()`): a later study of one kind does not hide
+    the latest of another."""
+    latest: dict[str, Run | None] = dict.fromkeys(kinds)
+    for run in top_level_runs(cfg, stage, limit=1000):
+        models = flown_models(run)
+        for kind, marks in kinds.items():
+            if latest[kind] is None and models & marks:
+                latest[kind] = run
+    return latest
+
+
+def has_artifact(run: Run, path: str) -> bool:
+    """Whether `run` logged the artifact file `path` (e.g. `figures/reconstructions.png`)."""
+    folder = os.path.dirname(path) or None
+    listed = MlflowClient().list_artifacts(run.info.run_id, folder)
+    return any(item.path == path and not item.is_dir for item in listed)
 
 
 def log_child_run(

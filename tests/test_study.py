@@ -6,7 +6,7 @@ import re
 import mlflow
 import pytest
 
-from pipeline.config import ConfigError
+from pipeline.config import ConfigError, load_config
 from pipeline.stages import study
 from tests.conftest import analysis_script, tracking_uri
 
@@ -115,9 +115,11 @@ def test_bad_study_input_before_any_work(override, match, mlflow_store):
 
 def test_report_shows_the_latest_ranking_and_ladder_studies(smoke_study, tmp_path):
     """`make ladder` after `make study`: the report keeps the ranking study's Table 1 and adds
-    the ladder study's; the smoke study flew both kinds, so alone it fills both sections."""
+    the ladder study's, and `make figures` keeps the ranking study's pictures (the ladder flies
+    no ensemble, so it has no uncertainty timeline); the smoke study flew both kinds, so alone
+    it fills both sections."""
     from pipeline.stages import eval as evaluate
-    from pipeline.stages import report
+    from pipeline.stages import figures, report
 
     def sections(page: str) -> tuple[str, str, str]:
         """(Table 1, Table 1 on attitude, ladder) sections of the report."""
@@ -148,6 +150,14 @@ def test_report_shows_the_latest_ranking_and_ladder_studies(smoke_study, tmp_pat
             ]
         )
         report.main(overrides)
+        cfg = load_config(overrides)
+        pictures = [
+            figures.newest_with(cfg, where, artifact)
+            for _, where, artifact, _ in figures.FIGURES
+            if where == figures.TABLE1
+        ]
+    assert len(pictures) == 3
+    assert {run.info.run_id for run in pictures if run} == {smoke_study["result"].run_id}
     ranking, attitude, ladder = sections(out.read_text())
     assert smoke_study["result"].run_id in ranking and later.run_id not in ranking
     assert later.run_id in ladder

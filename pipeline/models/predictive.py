@@ -83,6 +83,17 @@ def attitude_models(members: int) -> dict[str, ModelSpec]:
     }
 
 
+def study_kinds() -> dict[str, set[str]]:
+    """The models whose flights mark each kind of study (`make study`: the paper's ensembles;
+    `make attitude`; `make ladder`): a study that flew any of them is of that kind, and one
+    study can be several."""
+    return {
+        "ranking": {m.name for m in paper_models(1).values() if m.head == "ensemble"},
+        "attitude": {m.name for m in attitude_models(1).values() if m.head == "ensemble"},
+        "ladder": set(ladder_models(1)),
+    }
+
+
 def named_models(members: int) -> dict[str, ModelSpec]:
     """Every learned model eval.models may name, except the generic BCE."""
     return {**paper_models(members), **ladder_models(members), **attitude_models(members)}

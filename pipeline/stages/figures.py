@@ -2,8 +2,9 @@
 stages logged themselves), into report.figures (docs/figures/ by default).
 
 Usage: python -m pipeline.stages.figures [scale=default]
-Each picture comes from the newest finished top-level run of its stage; a stage not yet run
-is named with its make target and nothing is written.
+Each picture comes from the newest finished top-level run of its stage that logged it (the
+Table 1 pictures from the latest `make study` of the paper's models, else the latest eval); a
+stage not yet run is named with its make target and nothing is written.
 """
 
 from __future__ import annotations
@@ -12,39 +13,52 @@ import os
 import shutil
 
 import mlflow
+from mlflow.entities import Run
 from omegaconf import DictConfig
 
 from pipeline import cli, tracking
 from pipeline.config import ensure_writable_dir, load_config, project_path
 from pipeline.errors import StageInputError
+from pipeline.models.predictive import study_kinds
 
-# (file in report.figures, stages to take it from (first found), artifact path, make target)
+# (file in report.figures, where to take it from (first found), artifact path, make target).
+# A source is a stage, or `study:<kind>` for the latest study of a kind (predictive.study_kinds):
+# the README's Table 1 pictures come from `make study`, never from a later `make ladder`.
+TABLE1 = ("study:ranking", "eval")
 FIGURES = (
     ("reconstructions.png", ("train-vae",), "figures/reconstructions.png", "make train-vae"),
-    ("trajectories.png", ("study", "eval"), "trajectories.png", "make study or make eval"),
-    ("table1_gates.png", ("study", "eval"), "gates_by_level.png", "make study or make eval"),
-    (
-        "uncertainty_timeline.png",
-        ("study", "eval"),
-        "uncertainty_timeline.png",
-        "make study or make eval",
-    ),
+    ("trajectories.png", TABLE1, "trajectories.png", "make study or make eval"),
+    ("table1_gates.png", TABLE1, "gates_by_level.png", "make study or make eval"),
+    ("uncertainty_timeline.png", TABLE1, "uncertainty_timeline.png", "make study or make eval"),
     ("reliability.png", ("uncertainty",), "reliability.png", "make eval"),
 )
 
 
+def candidates(cfg: DictConfig, source: str) -> list[Run]:
+    """The runs a figure may come from, newest first."""
+    stage, _, kind = source.partition(":")
+    if kind:
+        latest = tracking.latest_by_kind(cfg, stage, study_kinds())[kind]
+        return [] if latest is None else [latest]
+    return tracking.top_level_runs(cfg, stage)
+
+
+def newest_with(cfg: DictConfig, where: tuple[str, ...], artifact: str) -> Run | None:
+    """The first candidate run of `where` that logged `artifact` (an eval of the expert alone
+    draws no uncertainty timeline, a ladder study none either)."""
+    runs = (run for source in where for run in candidates(cfg, source))
+    return next((run for run in runs if tracking.has_artifact(run, artifact)), None)
+
+
 def sources(cfg: DictConfig) -> list[tuple[str, str, str]]:
-    """(file name, run id, artifact path) of every figure; a missing stage is an error."""
+    """(file name, run id, artifact path) of every figure; one not found is an error."""
     found = []
-    for name, stages, artifact, target in FIGURES:
-        run = next(
-            (runs[0] for stage in stages if (runs := tracking.top_level_runs(cfg, stage, 1))),
-            None,
-        )
+    for name, where, artifact, target in FIGURES:
+        run = newest_with(cfg, where, artifact)
         if run is None:
             raise StageInputError(
-                f"{name} needs a finished {' or '.join(stages)} run at scale "
-                f"{cfg.scale.name!r}; run `{target} SCALE={cfg.scale.name}`"
+                f"{name} needs a finished {' or '.join(where)} run at scale "
+                f"{cfg.scale.name!r} that logged {artifact}; run `{target} SCALE={cfg.scale.name}`"
             )
         found.append((name, run.info.run_id, artifact))
     return found

@@ -15,7 +15,6 @@ Usage: python -m pipeline.stages.report [scale=smoke]
 
 from __future__ import annotations
 
-import ast
 import base64
 import datetime
 import html
@@ -30,7 +29,7 @@ from omegaconf import DictConfig
 from pipeline import cli, tables, tracking
 from pipeline.config import ensure_writable_dir, load_config, project_path
 from pipeline.errors import StageInputError
-from pipeline.models.predictive import attitude_models, ladder_models, paper_models
+from pipeline.models.predictive import study_kinds
 
 STYLE = """
 body { font-family: system-ui, sans-serif; max-width: 1100px; margin: 2em auto; color: #222; }
@@ -207,30 +206,6 @@ def section_table1(page: Page, run: Run) -> None:
     )
 
 
-def flown_models(run: Run) -> set[str]:
-    """The eval.models a study or eval run flew (its logged config)."""
-    return set(ast.literal_eval(run.data.params.get("eval.models", "[]")))
-
-
-STUDY_KINDS = {  # section of the report: the models whose flights mark a study of that kind
-    "ranking": {m.name for m in paper_models(1).values() if m.head == "ensemble"},  # make study
-    "attitude": {m.name for m in attitude_models(1).values() if m.head == "ensemble"},
-    "ladder": set(ladder_models(1)),  # make ladder
-}
-
-
-def latest_studies(cfg: DictConfig) -> dict[str, Run | None]:
-    """The latest study of each kind of STUDY_KINDS (one run can be several): a later study of
-    one kind does not hide the latest of another."""
-    latest: dict[str, Run | None] = dict.fromkeys(STUDY_KINDS)
-    for run in tracking.top_level_runs(cfg, "study", limit=1000):
-        models = flown_models(run)
-        for kind, marks in STUDY_KINDS.items():
-            if latest[kind] is None and models & marks:
-                latest[kind] = run
-    return latest
-
-
 def study_tables(page: Page, run: Run, what: str) -> None:
     params = run.data.params
     page.note(
@@ -250,7 +225,7 @@ def section_study(page: Page, cfg: DictConfig) -> None:
     """The latest `make study` of the paper's models (Table 1 over seeds and tracks, paired
     differences), the latest of the same models on camera + attitude, and the latest study of
     the oracle ladder (where gates are lost)."""
-    latest = latest_studies(cfg)
+    latest = tracking.latest_by_kind(cfg, "study", study_kinds())
     sections = {
         "ranking": ("Study: Table 1 with several trainings and many tracks", "Table 1", "study"),
         "attitude": ("Study: Table 1 on camera + attitude", "Table 1 on attitude", "attitude"),
