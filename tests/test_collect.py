@@ -75,9 +75,11 @@ def test_perception_attitude_is_the_drawn_tilt(smoke_data):
 
 def test_mlflow_run(smoke_data):
     mlflow.set_tracking_uri(smoke_data["uri"])
-    runs = mlflow.search_runs(
+    runs = mlflow.search_runs(  # the fixture's own run: other tests collect into this store too
         experiment_names=["drone-racing"],
-        filter_string="tags.stage = 'collect'",
+        filter_string=(
+            f"tags.stage = 'collect' and params.`paths.datasets` = '{smoke_data['root'] / 'data'}'"
+        ),
         output_format="list",
     )
     assert len(runs) == 1

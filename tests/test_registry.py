@@ -48,7 +48,7 @@ def test_flying_policy_by_alias_flies_like_its_run(smoke_models, frames, kind):
     policy = policy_for(
         encoder, payloads.build_head(payload), spec, commands, to_python(cfg.policy)
     )
-    policy.reseed(cfg.policy.seed)
+    policy.reseed(int(run.data.params["policy.seed"]))  # the alias's run: a study's seed too
     action, total, _, epistemic, _ = policy(torch.from_numpy(frames).movedim(-1, -3))
     np.testing.assert_allclose(out["command"], action.numpy(), rtol=1e-5, atol=1e-6)
     np.testing.assert_allclose(out["std_total"], total.numpy(), rtol=1e-5, atol=1e-6)
