@@ -13,30 +13,58 @@ import os
 import signal
 import sys
 import threading
+from types import FrameType
 
 # Why a deadline: the unwinding runs other libraries' cleanup (MLflow joins its
 # system-metrics thread without a timeout), and an exception raised at an arbitrary point can
-# leave a lock held that such cleanup then waits on for ever (seen once in 20 fault-test stops
-# of train-ensemble). Past the deadline the process exits as a hard kill would, and the next
-# stage run of the scale marks its run KILLED; files are only ever renamed once complete.
+# leave a lock held that such cleanup then waits on for ever (seen in the fault tests of
+# train-ensemble: a stop inside a database call, now deferred, below). Past the deadline the
+# process exits as a hard kill would, and the next stage run of the scale marks its run
+# KILLED; files are only ever renamed once complete.
 UNWIND_DEADLINE_S = 30.0
 
+# Why a stop waits for the tracking store: raised inside a database call, the exception leaves
+# SQLAlchemy's transaction half done, and MLflow's cleanup (closing the run, the system-metrics
+# thread) then waits on the database's lock until the deadline: a SIGTERM while a stage wrote
+# to its sqlite store left the run RUNNING after a 30 s hang in 5 of 10 tries. The stop is
+# delivered again every REDELIVER_S until the main thread is out of the store's code.
+STORE_MODULES = ("sqlalchemy", "alembic", "mlflow.store")
+REDELIVER_S = 0.01
+
 _received: signal.Signals | None = None
+_raised = False
 
 
 class Interrupted(KeyboardInterrupt):
     """The stage was asked to stop (SIGTERM or SIGINT)."""
 
 
-def _raise_interrupted(signum: int, frame) -> None:
-    global _received
-    first = _received is None
-    _received = signal.Signals(signum)
-    if first:  # a second signal during the unwinding must not cut the cleanup short
+def _inside_store(frame: FrameType | None) -> bool:
+    """Whether the interrupted thread is inside the tracking store's database code."""
+    while frame is not None:
+        module = frame.f_globals.get("__name__", "")
+        if any(module == name or module.startswith(f"{name}.") for name in STORE_MODULES):
+            return True
+        frame = frame.f_back
+    return False
+
+
+def _raise_interrupted(signum: int, frame: FrameType | None) -> None:
+    global _received, _raised
+    if _received is None:
+        _received = signal.Signals(signum)
         deadline = threading.Timer(UNWIND_DEADLINE_S, _exit_now, (_received,))
         deadline.daemon = True
         deadline.start()
-        raise Interrupted(_received.name)
+    if _raised:  # a second signal during the unwinding must not cut the cleanup short
+        return
+    if _inside_store(frame):
+        again = threading.Timer(REDELIVER_S, os.kill, (os.getpid(), _received))
+        again.daemon = True
+        again.start()
+        return
+    _raised = True
+    raise Interrupted(_received.name)
 
 
 def _exit_now(signum: signal.Signals) -> None:
@@ -52,8 +80,8 @@ def _exit_now(signum: signal.Signals) -> None:
 
 def install() -> None:
     """Route SIGTERM and SIGINT through `Interrupted` (main thread only, as Python requires)."""
-    global _received
-    _received = None
+    global _received, _raised
+    _received, _raised = None, False
     for signum in (signal.SIGTERM, signal.SIGINT):
         signal.signal(signum, _raise_interrupted)
 

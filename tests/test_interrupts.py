@@ -39,3 +39,38 @@ def test_a_hanging_cleanup_exits_128_plus_the_signal_at_the_deadline():
     assert proc.returncode == 128 + signal.SIGTERM, err
     assert "stopped by SIGTERM" in err and "cleanup did not end within 1 s" in err, err
     assert 0.9 < time.monotonic() - started < 20
+
+
+# A stop that arrives while the main thread is inside a function of a module named like
+# SQLAlchemy's (as a stage is while MLflow writes to its store) lands when that function has
+# returned, not inside it.
+STOP_INSIDE_A_STORE_CALL = textwrap.dedent(
+    """
+    import os, signal, time
+    from pipeline import interrupts
+    interrupts.install()
+    store = {"__name__": "sqlalchemy.engine.stand_in", "time": time}
+    exec(
+        "def transaction(stop):\\n"
+        "    stop()\\n"
+        "    until = time.monotonic() + 0.3\\n"
+        "    while time.monotonic() < until:\\n"
+        "        pass\\n"
+        "    return 'committed'\\n",
+        store,
+    )
+    try:
+        print(store["transaction"](lambda: os.kill(os.getpid(), signal.SIGTERM)), flush=True)
+        time.sleep(5)
+        print("not stopped", flush=True)
+    except interrupts.Interrupted:
+        print("stopped after it", flush=True)
+    """
+)
+
+
+def test_a_stop_inside_a_store_call_lands_after_it_returns():
+    proc = subprocess.run(
+        [sys.executable, "-c", STOP_INSIDE_A_STORE_CALL], capture_output=True, text=True
+    )
+    assert proc.stdout.split() == ["committed", "stopped", "after", "it"], proc.stderr
