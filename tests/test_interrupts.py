@@ -59,12 +59,13 @@ STOP_INSIDE_A_STORE_CALL = textwrap.dedent(
         "    return 'committed'\\n",
         store,
     )
+    result = None
     try:
-        print(store["transaction"](lambda: os.kill(os.getpid(), signal.SIGTERM)), flush=True)
+        result = store["transaction"](lambda: os.kill(os.getpid(), signal.SIGTERM))
         time.sleep(5)
         print("not stopped", flush=True)
-    except interrupts.Interrupted:
-        print("stopped after it", flush=True)
+    except interrupts.Interrupted:  # printed here: a stop inside print would split its line
+        print(result, "stopped after it", flush=True)
     """
 )
 
