@@ -16,7 +16,10 @@ from __future__ import annotations
 
 import functools
 import multiprocessing
+import os
 import socket
+import threading
+import time
 from collections.abc import Callable, Iterable, Iterator, Mapping
 from contextlib import contextmanager
 from typing import Any
@@ -40,12 +43,32 @@ def node_name() -> str:
 
 
 _INIT_FAILURE: list[Exception] = []  # a process-pool worker's failed init, raised by its units
+PARENT_POLL_S = 0.2  # how often a local pool worker checks that its stage still runs
 
 
-def _init_or_keep_failure(init: Callable[..., None], *init_args: Any) -> None:
+def _exit_with(parent_pid: int) -> None:
+    """End this worker as soon as its stage's process is gone.
+
+    A stage killed outright (SIGKILL, the OOM killer) cannot terminate its pool, and its
+    workers went on with their units until a result had nowhere to go: a whole flight or
+    shard of CPU taken from the rerun. A thread that polls the parent's pid works wherever
+    Python does (Linux's PR_SET_PDEATHSIG would not on macOS); the worker's units write
+    nothing, so ending it abruptly loses nothing.
+    """
+
+    def watch() -> None:
+        while os.getppid() == parent_pid:
+            time.sleep(PARENT_POLL_S)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="exit-with-stage", daemon=True).start()
+
+
+def _init_or_keep_failure(parent_pid: int, init: Callable[..., None], *init_args: Any) -> None:
     """A local pool worker's init. multiprocessing.Pool starts a new worker in place of one
     whose initializer raised, forever, so the stage would hang; the failure is kept instead
     and raised by the worker's first unit, which fails the stage with the original error."""
+    _exit_with(parent_pid)
     try:
         init(*init_args)
     except Exception as error:
@@ -70,7 +93,7 @@ class _Processes:
 
     def __init__(self, workers: int, init: Callable[..., None], init_args: tuple) -> None:
         self.pool = multiprocessing.get_context("spawn").Pool(
-            workers, _init_or_keep_failure, (init, *init_args)
+            workers, _init_or_keep_failure, (os.getpid(), init, *init_args)
         )
 
     def imap(self, fn: Callable[[Unit], Any], units: Iterable[Unit]) -> Iterator[Located]:

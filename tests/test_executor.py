@@ -3,6 +3,7 @@ node of every unit recorded, and a killed Ray worker's flight flown again."""
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import io
 import os
@@ -219,3 +220,42 @@ def test_a_worker_whose_init_fails_fails_the_pool_with_its_error(name):
     )
     assert done.returncode != 0
     assert "Missing key(s) in state_dict" in done.stderr.splitlines()[-1], done.stderr[-2000:]
+
+
+KILLED_STAGE = """
+import time
+from pipeline import executor
+
+with executor.worker_pool({"executor": "local"}, 2, time.sleep, (0,)) as pool:
+    list(pool.imap(time.sleep, [0, 0]))
+    print("started", flush=True)
+    list(pool.imap(time.sleep, [60, 60]))  # each worker in a long unit
+"""
+
+
+@pytest.mark.slow
+def test_the_local_pool_ends_with_a_stage_killed_outright():
+    """A SIGKILLed stage cannot terminate its pool: its workers went on with their units
+    (a whole flight or shard) beside the rerun. They now end within a second of the stage."""
+    import psutil
+
+    stage = subprocess.Popen(
+        [sys.executable, "-c", KILLED_STAGE], stdout=subprocess.PIPE, text=True
+    )
+    workers: list[psutil.Process] = []
+    try:
+        assert stage.stdout is not None and stage.stdout.readline().strip() == "started"
+        time.sleep(0.5)  # both workers asleep in their 60 s unit
+        workers = [
+            p for p in psutil.Process(stage.pid).children() if "spawn_main" in " ".join(p.cmdline())
+        ]
+        assert len(workers) == 2, workers
+        stage.kill()
+        stage.wait(timeout=10)
+        _, alive = psutil.wait_procs(workers, timeout=5)
+        assert not alive, f"workers outlived their stage by 5 s: {alive}"
+    finally:
+        stage.kill()
+        for worker in workers:  # orphans now, out of this process's tree
+            with contextlib.suppress(psutil.NoSuchProcess):
+                worker.kill()

@@ -1,13 +1,15 @@
 """Fault injection: each stage stopped by SIGTERM or SIGKILL at seeded points, then run again.
 
 After every stop: a SIGTERM exits 128 + 15 and leaves its run KILLED; a SIGKILL's run is marked
-KILLED by the rerun; no `.tmp` file stays; the rerun finishes with the outputs of an
-uninterrupted run (dataset content hashes, training metrics, flights). Real stages at smoke
-scale, each stopped in a subprocess; `pytest -m faults` runs only these.
+KILLED by the rerun; no process the stage started outlives it; no `.tmp` file stays; the rerun
+finishes with the outputs of an uninterrupted run (dataset content hashes, training metrics,
+flights). Real stages at smoke scale, each stopped in a subprocess; `pytest -m faults` runs
+only these.
 """
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import io
 import json
@@ -21,6 +23,7 @@ from pathlib import Path
 
 import mlflow
 import numpy as np
+import psutil
 import pytest
 from mlflow.tracking import MlflowClient
 
@@ -43,7 +46,14 @@ SMALL_COLLECT = [
     "collect.heldout.levels=[[1.0,2.0]]",  # one held-out set: its phase, at a third of the cost
 ]
 VAE = ["vae.epochs=3"]
-EVAL = ["eval.models=[BC,BCE-UI5]", "eval.levels=[[0,0],[1,2]]", "eval.workers=2"]
+EVAL = [  # stopped with its pool of workers running (the pool must end with the stage)
+    "eval.models=[BC,BCE-UI5]",
+    "eval.levels=[[0,0],[1,2]]",
+    "eval.workers=2",
+]
+# How long a stopped stage's processes may outlive it: torch's DataLoader workers look for
+# their parent every 5 s, ours (pipeline.executor) every 0.2 s from their init on.
+LINGER_S = 15
 TALLY: dict[str, dict[str, int]] = {}
 
 
@@ -115,9 +125,16 @@ def stop_at(stage: str, overrides: list[str], uri: str, signum, delay: float, lo
             time.sleep(0.1)
         time.sleep(delay)
         landed = proc.poll() is None
+        started = []  # the stage's workers (and multiprocessing's resource tracker)
         if landed:
+            with contextlib.suppress(psutil.NoSuchProcess):
+                started = psutil.Process(proc.pid).children(recursive=True)
             proc.send_signal(signum)
         status = proc.wait(timeout=120)
+    _, alive = psutil.wait_procs(started, timeout=LINGER_S)
+    for process in alive:
+        process.kill()
+    assert not alive, f"{stage}'s processes outlived it by {LINGER_S} s: {alive}"
     return run_id, status, landed
 
 
@@ -287,6 +304,6 @@ def test_eval_stopped_and_rerun(point, smoke_models, reference_eval, tmp_path):
     )
     run_id, status, landed = stop_at("eval", overrides, uri, signum, delay, tmp_path / "log")
     check_stopped("eval", uri, run_id, status, signum, landed, tmp_path / "log")
-    with tracking_uri(uri):
-        result = evaluate.main(overrides)
+    with tracking_uri(uri):  # the rerun inline: the same flights as the reference's pool,
+        result = evaluate.main([*overrides, "eval.workers=1"])  # at half its cost
     check_recovered("eval", uri, run_id, tmp_path, flights(uri, result.run_id) == reference)
