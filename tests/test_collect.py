@@ -21,7 +21,7 @@ from pipeline.data.dataset import RacingDataset
 from pipeline.data.schema import content_hash, open_dataset, verify
 from pipeline.errors import BusyError
 from pipeline.stages import collect
-from tests.conftest import dataset_inputs
+from tests.conftest import dataset_inputs, tracking_uri
 from tests.test_schema import DAMAGE, flip_chunk_bytes
 
 
@@ -115,6 +115,7 @@ def test_same_seed_same_bytes_whatever_the_workers(smoke_data, tmp_path, mlflow_
             "collect.seed=1",
             "collect.perception.images=100",
             "collect.policy.images=100",
+            "collect.heldout.levels=[[1.0,2.0]]",  # one held-out set: its phase, a third the cost
         ]
     )
     with h5py.File(other["policy"]) as a, h5py.File(again["policy"]) as b:
@@ -146,9 +147,25 @@ def latest_run(uri: str):
     )[0]
 
 
-def test_existing_dataset_is_reused(smoke_data, tmp_path, mlflow_store):
+@pytest.fixture(scope="module")
+def small_collection(tmp_path_factory) -> Path:
+    """One SMALL collection (in its own store), copied by the tests that collect on top of it."""
+    folder = tmp_path_factory.mktemp("small-collection")
+    (folder / "mlruns").mkdir()
+    with tracking_uri(f"sqlite:///{folder / 'mlruns' / 'mlflow.db'}"):
+        collect.main([*SMALL, f"paths.datasets={folder / 'data'}"])
+    return folder / "data"
+
+
+def copy_of(collection: Path, target: Path) -> dict[str, Path]:
+    """The collection's files in `target` (the config hash that reuse checks names no path)."""
+    shutil.copytree(collection, target, ignore=shutil.ignore_patterns(".lock"))
+    return {path.stem: path for path in target.glob("*.h5")}
+
+
+def test_existing_dataset_is_reused(small_collection, tmp_path, mlflow_store):
     target = tmp_path / "data"
-    collect.main([*SMALL, f"paths.datasets={target}"])
+    copy_of(small_collection, target)
     mtime = (target / "policy.h5").stat().st_mtime_ns
     collect.main([*SMALL, f"paths.datasets={target}"])
     assert (target / "policy.h5").stat().st_mtime_ns == mtime
@@ -243,9 +260,11 @@ def test_inspect_reports_damage_in_one_line_and_writes_its_grid_outside_a_read_o
 
 
 @pytest.mark.parametrize("damage", ["flipped chunk bytes", "ragged columns", "changed values"])
-def test_a_damaged_dataset_is_never_reused_and_comes_back_identical(damage, tmp_path, mlflow_store):
+def test_a_damaged_dataset_is_never_reused_and_comes_back_identical(
+    damage, small_collection, tmp_path, mlflow_store
+):
     target = tmp_path / "data"
-    paths = collect.main([*SMALL, f"paths.datasets={target}"])
+    paths = copy_of(small_collection, target)
     original = verify(paths["policy"])
     corrupt, _ = DAMAGE[damage]
     corrupt(paths["policy"], "images")

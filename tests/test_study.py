@@ -157,7 +157,8 @@ def test_report_shows_the_latest_ranking_and_ladder_studies(smoke_study, tmp_pat
             if where == figures.TABLE1
         ]
     assert len(pictures) == 3
-    assert {run.info.run_id for run in pictures if run} == {smoke_study["result"].run_id}
+    # each of the three from the ranking study: none missing, none from the later ladder
+    assert [run and run.info.run_id for run in pictures] == [smoke_study["result"].run_id] * 3
     ranking, attitude, ladder = sections(out.read_text())
     assert smoke_study["result"].run_id in ranking and later.run_id not in ranking
     assert later.run_id in ladder
