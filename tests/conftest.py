@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import importlib.util
 import os
+import shutil
 from pathlib import Path
 
 import mlflow
@@ -48,10 +49,25 @@ def plain(cfg):
     return as_dict(cfg)
 
 
+@pytest.fixture(scope="session")
+def empty_store(tmp_path_factory) -> str:
+    """A sqlite store holding MLflow's tables and nothing else, made once per session: creating
+    them (alembic's migrations) takes about 2 s, more than most tests that need a new store.
+    A copy is the store a stage would create (its default experiment's artifact location is
+    the working directory's, the same in every test; the stages log to their own experiment)."""
+    from pipeline import tracking
+
+    uri = f"sqlite:///{tmp_path_factory.mktemp('empty-store') / 'mlflow.db'}"
+    tracking.open_store(uri)
+    return uri
+
+
 @pytest.fixture
-def mlflow_store(tmp_path, monkeypatch) -> str:
+def mlflow_store(tmp_path, monkeypatch, empty_store) -> str:
+    """A new store of the test's own, MLFLOW_TRACKING_URI pointing at it."""
     uri = f"sqlite:///{tmp_path / 'mlruns' / 'mlflow.db'}"
     (tmp_path / "mlruns").mkdir()
+    shutil.copy(empty_store.removeprefix("sqlite:///"), tmp_path / "mlruns" / "mlflow.db")
     monkeypatch.setenv("MLFLOW_TRACKING_URI", uri)
     mlflow.set_tracking_uri(uri)
     return uri

@@ -1,16 +1,17 @@
 """Fault injection: each stage stopped by SIGTERM or SIGKILL at seeded points, then run again.
 
 After every stop: a SIGTERM exits 128 + 15 and leaves its run KILLED; a SIGKILL's run is marked
-KILLED by the rerun; no process the stage started outlives it; no `.tmp` file stays; the rerun
-finishes with the outputs of an uninterrupted run (dataset content hashes, training metrics,
-flights). Real stages at smoke scale, each stopped in a subprocess; `pytest -m faults` runs
-only these.
+KILLED by the rerun; no process the stage started is left after the rerun; no `.tmp` file
+stays; the rerun finishes with the outputs of an uninterrupted run (dataset content hashes,
+training metrics, flights). Real stages at smoke scale, each stopped in a subprocess;
+`pytest -m faults` runs only these.
 """
 
 from __future__ import annotations
 
 import contextlib
 import csv
+import dataclasses
 import io
 import json
 import os
@@ -51,8 +52,8 @@ EVAL = [  # stopped with its pool of workers running (the pool must end with the
     "eval.levels=[[0,0],[1,2]]",
     "eval.workers=2",
 ]
-# How long a stopped stage's processes may outlive it: torch's DataLoader workers look for
-# their parent every 5 s, ours (pipeline.executor) every 0.2 s from their init on.
+# How long a stopped stage's processes may outlive its rerun: torch's DataLoader workers look
+# for their parent every 5 s, ours (pipeline.executor) every 0.2 s from their init on.
 LINGER_S = 15
 TALLY: dict[str, dict[str, int]] = {}
 
@@ -82,12 +83,13 @@ def schedule(stage: str, span_s: float) -> list[tuple[signal.Signals, float]]:
     ]
 
 
-def store(folder: Path, copy_of: str | None = None) -> str:
-    """A sqlite MLflow store in `folder`: empty, or a copy of another store's database."""
+def store(folder: Path, copy_of: str) -> str:
+    """A sqlite MLflow store in `folder`, a copy of another store's database (the session's
+    empty store, or one with trained models). The run opens before any stop is sent, so a
+    store made before the stage starts hides no stop from these tests."""
     (folder / "mlruns").mkdir(parents=True)
     db = folder / "mlruns" / "mlflow.db"
-    if copy_of is not None:
-        shutil.copy(copy_of[len("sqlite:///") :], db)
+    shutil.copy(copy_of.removeprefix("sqlite:///"), db)
     return f"sqlite:///{db}"
 
 
@@ -103,10 +105,16 @@ def runs(uri: str, stage: str) -> list:
     )
 
 
-def stop_at(stage: str, overrides: list[str], uri: str, signum, delay: float, log: Path):
-    """Start `python -m pipeline.stages.<stage>`, send `signum` `delay` s after its run opens.
+@dataclasses.dataclass(frozen=True)
+class Stop:
+    run_id: str | None  # None: the stage opened no run
+    status: int  # its exit status
+    landed: bool  # the signal was sent before the stage ended
+    processes: list[psutil.Process]  # what it had started then (workers, resource tracker)
 
-    Returns (run id or None, exit status, whether the signal landed before the stage ended)."""
+
+def stop_at(stage: str, overrides: list[str], uri: str, signum, delay: float, log: Path) -> Stop:
+    """Start `python -m pipeline.stages.<stage>`, send `signum` `delay` s after its run opens."""
     env = {**os.environ, "MLFLOW_TRACKING_URI": uri}
     module = {"train-vae": "train_vae", "train-ensemble": "train_ensemble"}.get(stage, stage)
     with open(log, "w") as out:
@@ -125,20 +133,17 @@ def stop_at(stage: str, overrides: list[str], uri: str, signum, delay: float, lo
             time.sleep(0.1)
         time.sleep(delay)
         landed = proc.poll() is None
-        started = []  # the stage's workers (and multiprocessing's resource tracker)
+        started = []
         if landed:
             with contextlib.suppress(psutil.NoSuchProcess):
                 started = psutil.Process(proc.pid).children(recursive=True)
             proc.send_signal(signum)
         status = proc.wait(timeout=120)
-    _, alive = psutil.wait_procs(started, timeout=LINGER_S)
-    for process in alive:
-        process.kill()
-    assert not alive, f"{stage}'s processes outlived it by {LINGER_S} s: {alive}"
-    return run_id, status, landed
+    return Stop(run_id, status, landed, started)
 
 
-def check_stopped(stage: str, uri: str, run_id, status: int, signum, landed: bool, log: Path):
+def check_stopped(stage: str, uri: str, stop: Stop, signum, log: Path) -> None:
+    run_id, status, landed = stop.run_id, stop.status, stop.landed
     tally = TALLY.setdefault(
         stage, {"stops": 0, "landed": 0, "after_work": 0, "recovered": 0, "equal": 0}
     )
@@ -166,11 +171,16 @@ def check_stopped(stage: str, uri: str, run_id, status: int, signum, landed: boo
         assert state == "RUNNING", seen  # nothing closed it; the rerun marks it KILLED
 
 
-def check_recovered(
-    stage: str, uri: str, run_id: str, folder: Path, equal: bool, detail=""
-) -> None:
-    """After the rerun: the stopped run is not RUNNING, no .tmp stays, outputs equal."""
-    assert MlflowClient(uri).get_run(run_id).info.status in ("KILLED", "FINISHED")
+def check_recovered(stage: str, uri: str, stop: Stop, folder: Path, equal: bool, detail="") -> None:
+    """After the rerun: no process of the stopped stage is left (checked here, not before the
+    rerun, where it would wait on CPython's resource tracker, which outlives a stage by about
+    1.7 s), the stopped run is not RUNNING, no .tmp stays, outputs equal."""
+    _, alive = psutil.wait_procs(stop.processes, timeout=LINGER_S)
+    for process in alive:
+        process.kill()
+    assert not alive, f"processes of the stopped {stage} outlived its rerun: {alive}"
+    assert stop.run_id is not None
+    assert MlflowClient(uri).get_run(stop.run_id).info.status in ("KILLED", "FINISHED")
     assert not [p for p in folder.rglob("*.tmp")], list(folder.rglob("*.tmp"))
     assert not [r for r in runs(uri, stage) if r.info.status == "RUNNING"]
     TALLY[stage]["recovered"] += 1
@@ -200,48 +210,48 @@ def same_metrics(a: dict[str, float], b: dict[str, float]) -> bool:
 
 
 @pytest.fixture(scope="module")
-def reference_collect(tmp_path_factory):
+def reference_collect(tmp_path_factory, empty_store):
     folder = tmp_path_factory.mktemp("collect-reference")
-    uri = store(folder)
+    uri = store(folder, empty_store)
     with tracking_uri(uri):
         paths = collect.main(["scale=smoke", f"paths.datasets={folder / 'data'}", *SMALL_COLLECT])
     return {name: verify(path) for name, path in paths.items()}, open_seconds(uri, "collect")
 
 
 @pytest.mark.parametrize("point", range(POINTS))
-def test_collect_stopped_and_rerun(point, reference_collect, tmp_path):
+def test_collect_stopped_and_rerun(point, reference_collect, empty_store, tmp_path):
     hashes, seconds = reference_collect
     signum, delay = schedule("collect", seconds)[point]
-    uri, data = store(tmp_path), tmp_path / "data"
+    uri, data = store(tmp_path, empty_store), tmp_path / "data"
     overrides = ["scale=smoke", f"paths.datasets={data}", "collect.workers=2", *SMALL_COLLECT]
-    run_id, status, landed = stop_at("collect", overrides, uri, signum, delay, tmp_path / "log")
-    check_stopped("collect", uri, run_id, status, signum, landed, tmp_path / "log")
+    stop = stop_at("collect", overrides, uri, signum, delay, tmp_path / "log")
+    check_stopped("collect", uri, stop, signum, tmp_path / "log")
     with tracking_uri(uri):
         paths = collect.main(overrides)
     rerun = {name: verify(path) for name, path in paths.items()}
-    check_recovered("collect", uri, run_id, tmp_path, rerun == hashes)
+    check_recovered("collect", uri, stop, tmp_path, rerun == hashes)
 
 
 @pytest.fixture(scope="module")
-def reference_vae(smoke_data, tmp_path_factory):
-    uri = store(tmp_path_factory.mktemp("vae-reference"))
+def reference_vae(smoke_data, tmp_path_factory, empty_store):
+    uri = store(tmp_path_factory.mktemp("vae-reference"), empty_store)
     with tracking_uri(uri):
         run_id = train_vae.main([*smoke_data["overrides"], *VAE])
     return metrics_of(MlflowClient(uri).get_run(run_id)), open_seconds(uri, "train-vae")
 
 
 @pytest.mark.parametrize("point", range(POINTS))
-def test_train_vae_stopped_and_resumed(point, smoke_data, reference_vae, tmp_path):
+def test_train_vae_stopped_and_resumed(point, smoke_data, reference_vae, empty_store, tmp_path):
     reference, seconds = reference_vae
     signum, delay = schedule("train-vae", seconds)[point]
-    uri, overrides = store(tmp_path), [*smoke_data["overrides"], *VAE]
-    run_id, status, landed = stop_at("train-vae", overrides, uri, signum, delay, tmp_path / "log")
-    check_stopped("train-vae", uri, run_id, status, signum, landed, tmp_path / "log")
+    uri, overrides = store(tmp_path, empty_store), [*smoke_data["overrides"], *VAE]
+    stop = stop_at("train-vae", overrides, uri, signum, delay, tmp_path / "log")
+    check_stopped("train-vae", uri, stop, signum, tmp_path / "log")
     with tracking_uri(uri):
         train_vae.main(overrides)
     done = metrics_of(finished(uri, "train-vae")[0])
     detail = {k: (done.get(k), reference.get(k)) for k in done.keys() | reference.keys()}
-    check_recovered("train-vae", uri, run_id, tmp_path, same_metrics(done, reference), detail)
+    check_recovered("train-vae", uri, stop, tmp_path, same_metrics(done, reference), detail)
 
 
 def policy_store(smoke_models, folder: Path) -> str:
@@ -267,13 +277,13 @@ def test_train_ensemble_stopped_and_resumed(point, smoke_models, reference_polic
     signum, delay = schedule("train-ensemble", seconds)[point]
     uri, overrides = policy_store(smoke_models, tmp_path), smoke_models["overrides"]
     log = tmp_path / "log"
-    run_id, status, landed = stop_at("train-ensemble", overrides, uri, signum, delay, log)
-    check_stopped("train-ensemble", uri, run_id, status, signum, landed, log)
+    stop = stop_at("train-ensemble", overrides, uri, signum, delay, log)
+    check_stopped("train-ensemble", uri, stop, signum, log)
     with tracking_uri(uri):
         ids = train_ensemble.main(overrides)
     client = MlflowClient(uri)
     equal = all(same_metrics(metrics_of(client.get_run(ids[k])), reference[k]) for k in reference)
-    check_recovered("train-ensemble", uri, run_id, tmp_path, equal)
+    check_recovered("train-ensemble", uri, stop, tmp_path, equal)
 
 
 def flights(uri: str, run_id: str) -> list[tuple]:
@@ -302,8 +312,8 @@ def test_eval_stopped_and_rerun(point, smoke_models, reference_eval, tmp_path):
         store(tmp_path, copy_of=smoke_models["uri"]),
         [*smoke_models["overrides"], *EVAL],
     )
-    run_id, status, landed = stop_at("eval", overrides, uri, signum, delay, tmp_path / "log")
-    check_stopped("eval", uri, run_id, status, signum, landed, tmp_path / "log")
+    stop = stop_at("eval", overrides, uri, signum, delay, tmp_path / "log")
+    check_stopped("eval", uri, stop, signum, tmp_path / "log")
     with tracking_uri(uri):  # the rerun inline: the same flights as the reference's pool,
         result = evaluate.main([*overrides, "eval.workers=1"])  # at half its cost
-    check_recovered("eval", uri, run_id, tmp_path, flights(uri, result.run_id) == reference)
+    check_recovered("eval", uri, stop, tmp_path, flights(uri, result.run_id) == reference)
