@@ -62,12 +62,19 @@ def empty_store(tmp_path_factory) -> str:
     return uri
 
 
+def copy_store(folder: Path, copy_of: str) -> str:
+    """A sqlite store in `folder` (mlruns/mlflow.db), a copy of another store's database: the
+    session's empty store, or one with trained models."""
+    (folder / "mlruns").mkdir(parents=True)
+    db = folder / "mlruns" / "mlflow.db"
+    shutil.copy(copy_of.removeprefix("sqlite:///"), db)
+    return f"sqlite:///{db}"
+
+
 @pytest.fixture
 def mlflow_store(tmp_path, monkeypatch, empty_store) -> str:
     """A new store of the test's own, MLFLOW_TRACKING_URI pointing at it."""
-    uri = f"sqlite:///{tmp_path / 'mlruns' / 'mlflow.db'}"
-    (tmp_path / "mlruns").mkdir()
-    shutil.copy(empty_store.removeprefix("sqlite:///"), tmp_path / "mlruns" / "mlflow.db")
+    uri = copy_store(tmp_path, empty_store)
     monkeypatch.setenv("MLFLOW_TRACKING_URI", uri)
     mlflow.set_tracking_uri(uri)
     return uri

@@ -21,7 +21,7 @@ from pipeline.data.dataset import RacingDataset
 from pipeline.data.schema import content_hash, open_dataset, verify
 from pipeline.errors import BusyError
 from pipeline.stages import collect
-from tests.conftest import dataset_inputs, tracking_uri
+from tests.conftest import copy_store, dataset_inputs, tracking_uri
 from tests.test_schema import DAMAGE, flip_chunk_bytes
 
 
@@ -148,11 +148,10 @@ def latest_run(uri: str):
 
 
 @pytest.fixture(scope="module")
-def small_collection(tmp_path_factory) -> Path:
+def small_collection(tmp_path_factory, empty_store) -> Path:
     """One SMALL collection (in its own store), copied by the tests that collect on top of it."""
     folder = tmp_path_factory.mktemp("small-collection")
-    (folder / "mlruns").mkdir()
-    with tracking_uri(f"sqlite:///{folder / 'mlruns' / 'mlflow.db'}"):
+    with tracking_uri(copy_store(folder, empty_store)):
         collect.main([*SMALL, f"paths.datasets={folder / 'data'}"])
     return folder / "data"
 

@@ -16,6 +16,7 @@ import time
 from pathlib import Path
 
 import mlflow
+import psutil
 import pytest
 
 from pipeline import closed_loop, executor, flight_worker
@@ -236,9 +237,7 @@ with executor.worker_pool({"executor": "local"}, 2, time.sleep, (0,)) as pool:
 @pytest.mark.slow
 def test_the_local_pool_ends_with_a_stage_killed_outright():
     """A SIGKILLed stage cannot terminate its pool: its workers went on with their units
-    (a whole flight or shard) beside the rerun. They now end within a second of the stage."""
-    import psutil
-
+    (a whole flight or shard) beside the rerun. They now end with it (about 0.2 s; 5 s allowed)."""
     stage = subprocess.Popen(
         [sys.executable, "-c", KILLED_STAGE], stdout=subprocess.PIPE, text=True
     )

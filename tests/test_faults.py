@@ -15,7 +15,6 @@ import dataclasses
 import io
 import json
 import os
-import shutil
 import signal
 import subprocess
 import sys
@@ -34,7 +33,7 @@ from pipeline.data.schema import verify
 from pipeline.seeding import derive_seed
 from pipeline.stages import collect, train_ensemble, train_vae
 from pipeline.stages import eval as evaluate
-from tests.conftest import tracking_uri
+from tests.conftest import copy_store, tracking_uri
 
 pytestmark = pytest.mark.faults
 
@@ -83,16 +82,6 @@ def schedule(stage: str, span_s: float) -> list[tuple[signal.Signals, float]]:
     ]
 
 
-def store(folder: Path, copy_of: str) -> str:
-    """A sqlite MLflow store in `folder`, a copy of another store's database (the session's
-    empty store, or one with trained models). The run opens before any stop is sent, so a
-    store made before the stage starts hides no stop from these tests."""
-    (folder / "mlruns").mkdir(parents=True)
-    db = folder / "mlruns" / "mlflow.db"
-    shutil.copy(copy_of.removeprefix("sqlite:///"), db)
-    return f"sqlite:///{db}"
-
-
 def runs(uri: str, stage: str) -> list:
     client = tracking.open_store(uri)  # polled while the stage may still be creating it
     experiment = client.get_experiment_by_name("drone-racing")
@@ -114,7 +103,8 @@ class Stop:
 
 
 def stop_at(stage: str, overrides: list[str], uri: str, signum, delay: float, log: Path) -> Stop:
-    """Start `python -m pipeline.stages.<stage>`, send `signum` `delay` s after its run opens."""
+    """Start `python -m pipeline.stages.<stage>`, send `signum` `delay` s after its run opens
+    (the store is a copy made beforehand: no stop could land in its creation anyway)."""
     env = {**os.environ, "MLFLOW_TRACKING_URI": uri}
     module = {"train-vae": "train_vae", "train-ensemble": "train_ensemble"}.get(stage, stage)
     with open(log, "w") as out:
@@ -212,7 +202,7 @@ def same_metrics(a: dict[str, float], b: dict[str, float]) -> bool:
 @pytest.fixture(scope="module")
 def reference_collect(tmp_path_factory, empty_store):
     folder = tmp_path_factory.mktemp("collect-reference")
-    uri = store(folder, empty_store)
+    uri = copy_store(folder, empty_store)
     with tracking_uri(uri):
         paths = collect.main(["scale=smoke", f"paths.datasets={folder / 'data'}", *SMALL_COLLECT])
     return {name: verify(path) for name, path in paths.items()}, open_seconds(uri, "collect")
@@ -222,7 +212,7 @@ def reference_collect(tmp_path_factory, empty_store):
 def test_collect_stopped_and_rerun(point, reference_collect, empty_store, tmp_path):
     hashes, seconds = reference_collect
     signum, delay = schedule("collect", seconds)[point]
-    uri, data = store(tmp_path, empty_store), tmp_path / "data"
+    uri, data = copy_store(tmp_path, empty_store), tmp_path / "data"
     overrides = ["scale=smoke", f"paths.datasets={data}", "collect.workers=2", *SMALL_COLLECT]
     stop = stop_at("collect", overrides, uri, signum, delay, tmp_path / "log")
     check_stopped("collect", uri, stop, signum, tmp_path / "log")
@@ -234,7 +224,7 @@ def test_collect_stopped_and_rerun(point, reference_collect, empty_store, tmp_pa
 
 @pytest.fixture(scope="module")
 def reference_vae(smoke_data, tmp_path_factory, empty_store):
-    uri = store(tmp_path_factory.mktemp("vae-reference"), empty_store)
+    uri = copy_store(tmp_path_factory.mktemp("vae-reference"), empty_store)
     with tracking_uri(uri):
         run_id = train_vae.main([*smoke_data["overrides"], *VAE])
     return metrics_of(MlflowClient(uri).get_run(run_id)), open_seconds(uri, "train-vae")
@@ -244,7 +234,7 @@ def reference_vae(smoke_data, tmp_path_factory, empty_store):
 def test_train_vae_stopped_and_resumed(point, smoke_data, reference_vae, empty_store, tmp_path):
     reference, seconds = reference_vae
     signum, delay = schedule("train-vae", seconds)[point]
-    uri, overrides = store(tmp_path, empty_store), [*smoke_data["overrides"], *VAE]
+    uri, overrides = copy_store(tmp_path, empty_store), [*smoke_data["overrides"], *VAE]
     stop = stop_at("train-vae", overrides, uri, signum, delay, tmp_path / "log")
     check_stopped("train-vae", uri, stop, signum, tmp_path / "log")
     with tracking_uri(uri):
@@ -256,7 +246,7 @@ def test_train_vae_stopped_and_resumed(point, smoke_data, reference_vae, empty_s
 
 def policy_store(smoke_models, folder: Path) -> str:
     """The smoke store (its CM-VAE) without its policy runs, so training starts again."""
-    uri = store(folder, copy_of=smoke_models["uri"])
+    uri = copy_store(folder, smoke_models["uri"])
     client = MlflowClient(uri)
     for run in runs(uri, "train-ensemble"):
         client.delete_run(run.info.run_id)
@@ -298,7 +288,7 @@ def flights(uri: str, run_id: str) -> list[tuple]:
 
 @pytest.fixture(scope="module")
 def reference_eval(smoke_models, tmp_path_factory):
-    uri = store(tmp_path_factory.mktemp("eval-reference"), copy_of=smoke_models["uri"])
+    uri = copy_store(tmp_path_factory.mktemp("eval-reference"), smoke_models["uri"])
     with tracking_uri(uri):
         result = evaluate.main([*smoke_models["overrides"], *EVAL])
     return flights(uri, result.run_id), open_seconds(uri, "eval", {result.run_id})
@@ -309,7 +299,7 @@ def test_eval_stopped_and_rerun(point, smoke_models, reference_eval, tmp_path):
     reference, seconds = reference_eval
     signum, delay = schedule("eval", seconds)[point]
     uri, overrides = (
-        store(tmp_path, copy_of=smoke_models["uri"]),
+        copy_store(tmp_path, smoke_models["uri"]),
         [*smoke_models["overrides"], *EVAL],
     )
     stop = stop_at("eval", overrides, uri, signum, delay, tmp_path / "log")
