@@ -152,11 +152,12 @@ def main(argv: list[str]) -> dict:
 
 
 def summary_rows(rows: list[dict], keys: list[str]) -> list[dict[str, str]]:
+    """The printed table: one row per (swept values, model, level), levels named as in Table 1."""
     return [
         {
             **{k: str(r[k]) for k in keys},
             "model": r["model"],
-            "level": str(list(r["level"])),
+            "level": closed_loop.level_name(r["level"]),
             "gates (mean [95% CI])": closed_loop.format_interval(
                 Interval(r["gates_mean"], r["gates_ci_low"], r["gates_ci_high"])
             ),
