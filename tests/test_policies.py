@@ -152,16 +152,22 @@ def test_bc_latent_mean_trains_on_mu_and_the_ensemble_still_samples():
     torch.manual_seed(0)
     mu, logvar, target = torch.randn(8, 10), torch.zeros(8, 10), torch.randn(8, 4)
     bc = PolicyModule("bc", policy, 10)
-    first, second = (float(bc.training_step((mu, logvar, target), 0)) for _ in range(2))
+    batch = (mu, logvar, target)
+
+    def two_losses(module: PolicyModule) -> tuple[float, float]:
+        first, second = (float(module.training_step(batch, 0).detach()) for _ in range(2))
+        return first, second
+
+    first, second = two_losses(bc)
     assert first == second  # no noise drawn
     with torch.no_grad():
         expected = float(((bc.net(mu) - target) ** 2).mean())
     assert first == pytest.approx(expected, rel=1e-6)
     ensemble = PolicyModule("ensemble", policy, 10)
-    one, two = (float(ensemble.training_step((mu, logvar, target), 0)) for _ in range(2))
+    one, two = two_losses(ensemble)
     assert one != two  # unit posterior variance: a fresh z per batch
     sampling = PolicyModule("bc", {**policy, "bc_latent": "sample"}, 10)
-    a, b = (float(sampling.training_step((mu, logvar, target), 0)) for _ in range(2))
+    a, b = two_losses(sampling)
     assert a != b
 
 

@@ -15,6 +15,7 @@ from __future__ import annotations
 import os
 import shutil
 import time
+import warnings
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -188,7 +189,10 @@ class TrainingRun:
             enable_model_summary=False,
             default_root_dir=str(self.ckpt_dir),
         )
-        trainer.fit(module, ckpt_path=self.resume, **data)
+        with warnings.catch_warnings():
+            if self.resume:  # the folder holds the checkpoints being resumed, on purpose
+                warnings.filterwarnings("ignore", "Checkpoint directory .* exists and is not empty")
+            trainer.fit(module, ckpt_path=self.resume, **data)
         self.best_path = best.best_model_path
         fitted = module.cpu()
         if self.best_path:
