@@ -537,7 +537,7 @@ def log_children(
                 "height_noise": hn,
             }
             tracking.log_child_run(
-                cfg, parent_id, stage, f"{model} ({rn:g},{hn:g})", params, metrics
+                cfg, parent_id, stage, f"{model} {level_name((rn, hn))}", params, metrics
             )
 
 
