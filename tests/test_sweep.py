@@ -1,7 +1,5 @@
 """The sweep: parser errors before any run, and a real smoke sweep as nested MLflow runs."""
 
-from pathlib import Path
-
 import mlflow
 import pytest
 
@@ -106,14 +104,8 @@ def test_smoke_sweep_nests_children(smoke_models):
     assert all("gates_mean_BCE_level0" in c.data.metrics for c in children)
     artifacts = {a.path for a in mlflow.MlflowClient().list_artifacts(result["run_id"])}
     assert {"sweep_summary.md", "sweep_gates.png"} <= artifacts
-    summary = Path(
-        mlflow.artifacts.download_artifacts(
-            run_id=result["run_id"], artifact_path="sweep_summary.md"
-        )
-    )
-    rows = [
-        line for line in summary.read_text().splitlines() if line.startswith("| ") and "BCE" in line
-    ]
+    summary = mlflow.artifacts.load_text(f"runs:/{result['run_id']}/sweep_summary.md")
+    rows = [line for line in summary.splitlines() if line.startswith("| ") and "BCE" in line]
     assert [row.split(" | ")[:3] for row in rows] == [
         ["| 1", "BCE", "(0,0)"],
         ["| 2", "BCE", "(0,0)"],
