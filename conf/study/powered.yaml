@@ -6,4 +6,6 @@ datasets: [policy, dagger] # policy.datasets of every training: make all's polic
 seeds: [0, 1, 2]         # policy.seed of each training; at least one
 tracks: 20               # per level; at least 2
 trials: 1
-seed: 3000               # root of the track seeds: another stream than eval's 6 tracks
+seed: 3000               # root of the track seeds: another stream than eval's 6 tracks. A track's
+                         # seeds come from (seed, the level's position in eval.levels, track
+                         # index): to pair with another study, fly the same list of levels
