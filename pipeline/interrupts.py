@@ -31,6 +31,12 @@ UNWIND_DEADLINE_S = 30.0
 STORE_MODULES = ("sqlalchemy", "alembic", "mlflow.store")
 REDELIVER_S = 0.01
 
+# Why a stop also waits for a worker's launch: raised inside multiprocessing's Process.start,
+# after the child is spawned but before its preparation data is written to it, the exception
+# leaves a child that reads an empty pipe and dies printing a traceback (`EOFError: Ran out of
+# input`, seen once in the collect fault tests). The launch takes milliseconds.
+LAUNCH_FUNCTIONS = (("multiprocessing.process", "start"),)
+
 _received: signal.Signals | None = None
 _raised = False
 
@@ -39,11 +45,14 @@ class Interrupted(KeyboardInterrupt):
     """The stage was asked to stop (SIGTERM or SIGINT)."""
 
 
-def _inside_store(frame: FrameType | None) -> bool:
-    """Whether the interrupted thread is inside the tracking store's database code."""
+def _must_wait(frame: FrameType | None) -> bool:
+    """Whether the interrupted thread is inside the tracking store's database code or a
+    worker's launch, where an exception would leave either half done."""
     while frame is not None:
         module = frame.f_globals.get("__name__", "")
         if any(module == name or module.startswith(f"{name}.") for name in STORE_MODULES):
+            return True
+        if (module, frame.f_code.co_name) in LAUNCH_FUNCTIONS:
             return True
         frame = frame.f_back
     return False
@@ -58,7 +67,7 @@ def _raise_interrupted(signum: int, frame: FrameType | None) -> None:
         deadline.start()
     if _raised:  # a second signal during the unwinding must not cut the cleanup short
         return
-    if _inside_store(frame):
+    if _must_wait(frame):
         again = threading.Timer(REDELIVER_S, os.kill, (os.getpid(), _received))
         again.daemon = True
         again.start()

@@ -8,6 +8,8 @@ import sys
 import textwrap
 import time
 
+import pytest
+
 # A process that routes SIGTERM through `Interrupted` and then hangs in its cleanup, as a
 # library's cleanup waiting on a lock that the interrupted frame held would.
 HANGING_CLEANUP = textwrap.dedent(
@@ -42,16 +44,17 @@ def test_a_hanging_cleanup_exits_128_plus_the_signal_at_the_deadline():
 
 
 # A stop that arrives while the main thread is inside a function of a module named like
-# SQLAlchemy's (as a stage is while MLflow writes to its store) lands when that function has
+# SQLAlchemy's (as a stage is while MLflow writes to its store), or inside multiprocessing's
+# Process.start (as a stage is while it launches a worker), lands when that function has
 # returned, not inside it.
-STOP_INSIDE_A_STORE_CALL = textwrap.dedent(
+STOP_INSIDE_A_CALL = textwrap.dedent(
     """
-    import os, signal, time
+    import os, signal, sys, time
     from pipeline import interrupts
     interrupts.install()
-    store = {"__name__": "sqlalchemy.engine.stand_in", "time": time}
+    store = {"__name__": sys.argv[1], "time": time}
     exec(
-        "def transaction(stop):\\n"
+        "def " + sys.argv[2] + "(stop):\\n"
         "    stop()\\n"
         "    until = time.monotonic() + 0.3\\n"
         "    while time.monotonic() < until:\\n"
@@ -61,7 +64,7 @@ STOP_INSIDE_A_STORE_CALL = textwrap.dedent(
     )
     result = None
     try:
-        result = store["transaction"](lambda: os.kill(os.getpid(), signal.SIGTERM))
+        result = store[sys.argv[2]](lambda: os.kill(os.getpid(), signal.SIGTERM))
         time.sleep(5)
         print("not stopped", flush=True)
     except interrupts.Interrupted:  # printed here: a stop inside print would split its line
@@ -70,8 +73,18 @@ STOP_INSIDE_A_STORE_CALL = textwrap.dedent(
 )
 
 
-def test_a_stop_inside_a_store_call_lands_after_it_returns():
+@pytest.mark.parametrize(
+    "module, function, returned",
+    [
+        ("sqlalchemy.engine.stand_in", "transaction", "committed"),
+        ("multiprocessing.process", "start", "committed"),
+        ("multiprocessing.process", "join", "None"),  # a wait on a worker is not deferred
+    ],
+)
+def test_a_stop_inside_a_store_call_or_a_launch_lands_after_it_returns(module, function, returned):
     proc = subprocess.run(
-        [sys.executable, "-c", STOP_INSIDE_A_STORE_CALL], capture_output=True, text=True
+        [sys.executable, "-c", STOP_INSIDE_A_CALL, module, function],
+        capture_output=True,
+        text=True,
     )
-    assert proc.stdout.split() == ["committed", "stopped", "after", "it"], proc.stderr
+    assert proc.stdout.split() == [returned, "stopped", "after", "it"], proc.stderr
