@@ -27,7 +27,8 @@ UNWIND_DEADLINE_S = 30.0
 # SQLAlchemy's transaction half done, and MLflow's cleanup (closing the run, the system-metrics
 # thread) then waits on the database's lock until the deadline: a SIGTERM while a stage wrote
 # to its sqlite store left the run RUNNING after a 30 s hang in 5 of 10 tries. The stop is
-# delivered again every REDELIVER_S until the main thread is out of the store's code.
+# delivered again every REDELIVER_S until the main thread is out of the store's code (and, below,
+# out of a worker's launch).
 STORE_MODULES = ("sqlalchemy", "alembic", "mlflow.store")
 REDELIVER_S = 0.01
 
