@@ -1,5 +1,5 @@
-"""Where do the ensemble's commands differ from BC's? (README, "Why the ensembles lose gates
-that BC passes")
+"""Where do the ensemble's commands differ from BC's? (docs/studies.md, "Why the
+ensembles lose gates that BC passes")
 
 In the studies BC flies as many or more gates than the ensembles at (1.5,2.5). This scores,
 offline, every model's command against the expert's label on the labelled held-out flights of

@@ -1,9 +1,10 @@
-"""Paired difference of two models flown in two different study runs (README, "Measured results").
+"""Paired difference of two models flown in two different study runs (docs/studies.md).
 
 A study pairs the models it flew itself (eval.comparisons). A lever measured in its own study
 (another CM-VAE, another policy setting) flies the same tracks, motor noise and training-seed
-indices as any other study with the same study.seed, study.tracks and study.seeds, so its
-flights pair with another study's cell by cell. This reads both runs' flights.csv, checks that
+indices as any other study with the same study.seed, study.tracks, study.seeds and
+eval.levels (a level's tracks are seeded by its place in that list), so its flights pair with
+another study's cell by cell. This reads both runs' flights.csv, checks that
 the flights are the same ones (track and episode seeds), and prints a - b per level with the
 study's own two-way bootstrap interval and sign-flip p-value (`pipeline.stats`).
 

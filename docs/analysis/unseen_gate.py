@@ -1,4 +1,4 @@
-"""What does the CM-VAE estimate on a frame that holds nothing of the next gate? (README,
+"""What does the CM-VAE estimate on a frame that holds nothing of the next gate? (docs/studies.md,
 "Perception on the frames met in flight")
 
 Within about 0.6 m of a gate none of its frame is in the picture, and the view through the
