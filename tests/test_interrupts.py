@@ -52,7 +52,7 @@ STOP_INSIDE_A_CALL = textwrap.dedent(
     import os, signal, sys, time
     from pipeline import interrupts
     interrupts.install()
-    store = {"__name__": sys.argv[1], "time": time}
+    stand_in_module = {"__name__": sys.argv[1], "time": time}
     exec(
         "def " + sys.argv[2] + "(stop):\\n"
         "    stop()\\n"
@@ -60,11 +60,11 @@ STOP_INSIDE_A_CALL = textwrap.dedent(
         "    while time.monotonic() < until:\\n"
         "        pass\\n"
         "    return 'committed'\\n",
-        store,
+        stand_in_module,
     )
     result = None
     try:
-        result = store[sys.argv[2]](lambda: os.kill(os.getpid(), signal.SIGTERM))
+        result = stand_in_module[sys.argv[2]](lambda: os.kill(os.getpid(), signal.SIGTERM))
         time.sleep(5)
         print("not stopped", flush=True)
     except interrupts.Interrupted:  # printed here: a stop inside print would split its line
