@@ -96,6 +96,51 @@ def test_paired_studies_script_gives_the_studys_own_comparison(smoke_study, caps
         assert p == pytest.approx(row[3], abs=1e-4)
 
 
+def test_paired_studies_script_pools_runs_and_refuses_other_tracks(smoke_study, tmp_path, capsys):
+    """`--pool` gives each run's own comparison, then the stacked cells; a run given twice (as
+    its id and as a kept flights.csv) pools to the same mean, and a run on other tracks is a
+    one-line error."""
+    script = analysis_script("paired_studies")
+    run_id = smoke_study["result"].run_id
+    kept = tmp_path / "kept" / "flights.csv"
+    kept.parent.mkdir()
+    with tracking_uri(smoke_study["uri"]):
+        kept.write_text(mlflow.artifacts.load_text(f"runs:/{run_id}/flights.csv"))
+        expected = {
+            r[1]: [float(v) for v in r[2:]] for r in read_csv(run_id, "comparisons.csv")[1:]
+        }
+        script.pooled("BCE-UI1", "BC", [run_id, str(kept)])
+        printed = re.findall(
+            r"^(\(\S+\)) (\S+): \S+ - \S+ = (\S+) \[(\S+), (\S+)\], p (\S+) \((\d+) cells\)",
+            capsys.readouterr().out,
+            re.MULTILINE,
+        )
+        assert [(level, name) for level, name, *_ in printed] == [
+            (level, name) for level in sorted(expected) for name in (run_id[:8], "kept", "pooled")
+        ]
+        for level, name, mean, low, high, p, cells in printed:
+            if name == "pooled":
+                assert float(mean) == pytest.approx(expected[level][0], abs=0.006)
+                assert int(cells) == 2 * 2 * 2  # two runs of 2 seeds x 2 tracks
+            else:
+                assert [float(mean), float(low), float(high)] == pytest.approx(
+                    expected[level][:3], abs=0.006
+                )
+                assert float(p) == pytest.approx(expected[level][3], abs=1e-4)
+        rows = list(csv.DictReader(kept.open()))
+        for r in rows:
+            if r["track"] == "0":
+                r["track_seed"] = str(int(r["track_seed"]) + 1)
+        other = tmp_path / "other" / "flights.csv"
+        other.parent.mkdir()
+        with other.open("w", newline="") as file:
+            writer = csv.DictWriter(file, fieldnames=list(rows[0]))
+            writer.writeheader()
+            writer.writerows(rows)
+        with pytest.raises(SystemExit, match="flew other tracks than"):
+            script.pooled("BCE-UI1", "BC", [str(kept), str(other)])
+
+
 @pytest.mark.parametrize(
     "override,match",
     [

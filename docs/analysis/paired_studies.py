@@ -1,14 +1,26 @@
-"""Paired difference of two models flown in two different study runs (docs/studies.md).
+"""Paired differences of models flown in different study runs (docs/studies.md).
 
 A study pairs the models it flew itself (eval.comparisons). A lever measured in its own study
 (another CM-VAE, another policy setting) flies the same tracks, motor noise and training-seed
 indices as any other study with the same study.seed, study.tracks, study.seeds and
 eval.levels (a level's tracks are seeded by its place in that list), so its flights pair with
-another study's cell by cell. This reads both runs' flights.csv, checks that
-the flights are the same ones (track and episode seeds), and prints a - b per level with the
-study's own two-way bootstrap interval and sign-flip p-value (`pipeline.stats`).
+another study's cell by cell. This reads the runs' flights.csv (a study run's id, or the path
+of a flights.csv such as those kept under docs/study-runs/), checks that the flights are the
+same ones (track and episode seeds), and prints differences per level with the study's own
+two-way bootstrap interval and sign-flip p-value (`pipeline.stats`).
+
+Two uses:
+- `RUN_A MODEL_A RUN_B MODEL_B`: MODEL_A of one run against MODEL_B of another (a lever in its
+  own study against the default);
+- `--pool MODEL_A MODEL_B RUN [RUN ...]`: MODEL_A - MODEL_B within each run (its own
+  comparison), then over all the runs together, their (training, track) cells stacked along
+  the training axis, as for studies of several CM-VAE trainings on the same tracks. The pooled
+  bootstrap resamples the trainings as exchangeable, so the spread between CM-VAE trainings
+  counts only through the policy trainings built on each: with a few CM-VAE trainings its
+  interval is narrower than one that resampled the CM-VAEs themselves could be.
 
 Usage: .venv/bin/python docs/analysis/paired_studies.py RUN_A MODEL_A RUN_B MODEL_B
+       .venv/bin/python docs/analysis/paired_studies.py --pool MODEL_A MODEL_B RUN [RUN ...]
 """
 
 import csv
@@ -23,57 +35,119 @@ import numpy as np
 from pipeline import stats, tracking
 from pipeline.config import load_config
 
+SAME_FLIGHTS = ("seed", "track", "trial", "track_seed", "episode_seed")
 
-def flights(run_id: str, model: str) -> dict[str, list[dict]]:
-    """flights.csv rows of one model, by level name."""
+
+def read_rows(source: str) -> list[dict]:
+    """Every row of a study's flights.csv: `source` is a flights.csv path or a study run id."""
+    if Path(source).is_file():
+        with Path(source).open() as file:
+            return list(csv.DictReader(file))
+    tracking.setup(load_config())  # only a run id needs the store
     with tempfile.TemporaryDirectory() as tmp:
         try:
             path = mlflow.artifacts.download_artifacts(
-                run_id=run_id, artifact_path="flights.csv", dst_path=tmp
+                run_id=source, artifact_path="flights.csv", dst_path=tmp
             )
         except mlflow.exceptions.MlflowException as error:
             raise SystemExit(
-                f"run {run_id}: no flights.csv ({error}); give a study run's id"
+                f"{source}: no such file and no run with a flights.csv ({error}); give a study "
+                "run's id or the path of its flights.csv"
             ) from None
         with Path(path).open() as file:
-            rows = [r for r in csv.DictReader(file) if r["model"] == model]
+            return list(csv.DictReader(file))
+
+
+def flights(source: str, model: str, rows: list[dict] | None = None) -> dict[str, list[dict]]:
+    """flights.csv rows of one model, by level name (`rows`: the source's, already read)."""
+    rows = [r for r in (read_rows(source) if rows is None else rows) if r["model"] == model]
     if not rows:
-        raise SystemExit(f"run {run_id} flew no model {model!r}; check the study's eval.models")
+        raise SystemExit(f"{source} flew no model {model!r}; check the study's eval.models")
     levels: dict[str, list[dict]] = defaultdict(list)
     for r in rows:
         levels[f"({float(r['radius_noise']):g},{float(r['height_noise']):g})"].append(r)
     return levels
 
 
+def common_levels(*by_level: dict[str, list[dict]]) -> list[str]:
+    """The levels every one of the models flew; none in common is an error."""
+    levels = sorted(set.intersection(*(set(levels) for levels in by_level)))
+    if not levels:
+        raise SystemExit(
+            "the runs share no noise level; pair studies that flew the same eval.levels"
+        )
+    return levels
+
+
 def cells_and_flights(rows: list[dict]) -> tuple[np.ndarray, list[tuple[str, ...]]]:
     """The study's (seeds, tracks) cells of mean gates, and which flights made them."""
     cells = stats.cell_means((r["seed"], r["track"], r["gates_passed"]) for r in rows)
-    keys = ("seed", "track", "trial", "track_seed", "episode_seed")
-    return cells, sorted(tuple(r[k] for k in keys) for r in rows)
+    return cells, sorted(tuple(r[k] for k in SAME_FLIGHTS) for r in rows)
+
+
+def paired_cells(
+    a: dict[str, list[dict]], b: dict[str, list[dict]], level: str
+) -> tuple[np.ndarray, np.ndarray]:
+    """The two models' cells at one level, after checking they flew the same flights."""
+    (cells_a, keys_a), (cells_b, keys_b) = cells_and_flights(a[level]), cells_and_flights(b[level])
+    if keys_a != keys_b:
+        raise SystemExit(
+            f"{level}: the two runs flew different tracks or seeds; pair studies with the "
+            "same study.seed, study.tracks, study.trials, study.seeds and eval.levels"
+        )
+    return cells_a, cells_b
+
+
+def run_name(source: str) -> str:
+    """A run id as given, a kept flights.csv by its folder (docs/study-runs/<run>/)."""
+    return Path(source).parent.name if Path(source).is_file() else source[:8]
+
+
+def difference_line(label: str, a: np.ndarray, b: np.ndarray) -> str:
+    d = stats.paired_difference(a, b)
+    return (
+        f"{label}: {a.mean():.2f} - {b.mean():.2f} = {d.mean:+.2f} "
+        f"[{d.low:+.2f}, {d.high:+.2f}], p {d.p_value:.4f} ({a.size} cells)"
+    )
 
 
 def main(run_a: str, model_a: str, run_b: str, model_b: str) -> None:
-    tracking.setup(load_config())
     a, b = flights(run_a, model_a), flights(run_b, model_b)
-    print(f"{model_a} ({run_a[:8]}) - {model_b} ({run_b[:8]}), gates of 32, paired cells")
-    for level in sorted(set(a) & set(b)):
-        (cells_a, keys_a), (cells_b, keys_b) = (
-            cells_and_flights(a[level]),
-            cells_and_flights(b[level]),
-        )
-        if keys_a != keys_b:
-            raise SystemExit(
-                f"{level}: the two runs flew different tracks or seeds; pair studies with the "
-                "same study.seed, study.tracks, study.trials and study.seeds"
-            )
-        d = stats.paired_difference(cells_a, cells_b)
-        print(
-            f"{level}: {cells_a.mean():.2f} - {cells_b.mean():.2f} = {d.mean:+.2f} "
-            f"[{d.low:+.2f}, {d.high:+.2f}], p {d.p_value:.4f} ({cells_a.size} cells)"
-        )
+    print(
+        f"{model_a} ({run_name(run_a)}) - {model_b} ({run_name(run_b)}), gates of 32, paired cells"
+    )
+    for level in common_levels(a, b):
+        print(difference_line(level, *paired_cells(a, b, level)))
+
+
+def pooled(model_a: str, model_b: str, sources: list[str]) -> None:
+    """MODEL_A - MODEL_B in each run, then over the runs' stacked cells (the same tracks)."""
+    read = [(s, read_rows(s)) for s in sources]
+    runs = [(flights(s, model_a, rows), flights(s, model_b, rows)) for s, rows in read]
+    levels = common_levels(*(level for run in runs for level in run))
+    print(f"{model_a} - {model_b}, gates of 32, paired cells, {len(sources)} runs")
+    for level in levels:
+        first_tracks = None
+        stacked_a, stacked_b = [], []
+        for source, (a, b) in zip(sources, runs):
+            cells_a, cells_b = paired_cells(a, b, level)
+            tracks = sorted({(r["track"], r["track_seed"]) for r in a[level]})
+            if first_tracks is not None and tracks != first_tracks:
+                raise SystemExit(
+                    f"{level}: {source} flew other tracks than {sources[0]}; pool studies with "
+                    "the same study.seed, study.tracks and eval.levels"
+                )
+            first_tracks = tracks
+            print(difference_line(f"{level} {run_name(source)}", cells_a, cells_b))
+            stacked_a.append(cells_a)
+            stacked_b.append(cells_b)
+        print(difference_line(f"{level} pooled", np.vstack(stacked_a), np.vstack(stacked_b)))
 
 
 if __name__ == "__main__":
-    if len(sys.argv) != 5:
-        raise SystemExit(__doc__.strip().splitlines()[-1])
-    main(*sys.argv[1:])
+    if sys.argv[1:2] == ["--pool"] and len(sys.argv) >= 5:
+        pooled(sys.argv[2], sys.argv[3], sys.argv[4:])
+    elif len(sys.argv) == 5 and sys.argv[1] != "--pool":
+        main(*sys.argv[1:])
+    else:
+        raise SystemExit("\n".join(__doc__.strip().splitlines()[-2:]))

@@ -1,0 +1,42 @@
+"""The study runs kept under docs/study-runs/: their tables follow from their own flights.
+
+The README's and docs/studies.md's figures for these runs are read off table1.csv and
+comparisons.csv; this recomputes both from flights.csv with the study's own statistics
+(`pipeline.stats`, the same fixed bootstrap seed), so a kept table that did not come from the
+kept flights fails here."""
+
+import csv
+from pathlib import Path
+
+import pytest
+
+from pipeline import stats
+from tests.conftest import analysis_script
+
+RUNS = sorted((Path(__file__).parents[1] / "docs" / "study-runs").glob("*/flights.csv"))
+
+
+def test_the_four_surviving_study_runs_are_kept():
+    assert [p.parent.name for p in RUNS] == ["16cf23fa", "1f29474f", "4486650b", "80469ebc"]
+
+
+@pytest.mark.parametrize("flights", RUNS, ids=[p.parent.name for p in RUNS])
+def test_kept_tables_follow_from_the_kept_flights(flights):
+    script = analysis_script("paired_studies")
+    table = list(csv.DictReader((flights.parent / "table1.csv").open()))
+    for row in table:
+        by_level = script.flights(str(flights), row["model"])
+        assert {f"gates_mean {level}" for level in by_level} <= set(row)
+        for level, rows in by_level.items():
+            cells, _ = script.cells_and_flights(rows)
+            interval = stats.bootstrap_interval(cells)
+            kept = [float(row[f"gates_{k} {level}"]) for k in ("mean", "ci_low", "ci_high")]
+            assert kept == pytest.approx([interval.mean, interval.low, interval.high], abs=1e-4)
+    for row in csv.DictReader((flights.parent / "comparisons.csv").open()):
+        a, b = row["comparison"].split(" - ")
+        cells_a, cells_b = script.paired_cells(
+            script.flights(str(flights), a), script.flights(str(flights), b), row["level"]
+        )
+        d = stats.paired_difference(cells_a, cells_b)
+        kept = [float(row[k]) for k in ("mean", "ci_low", "ci_high", "p_value")]
+        assert kept == pytest.approx([d.mean, d.low, d.high, d.p_value], abs=1e-3)
