@@ -71,7 +71,7 @@ def flights(source: str, model: str, rows: list[dict] | None = None) -> dict[str
 
 def common_levels(*by_level: dict[str, list[dict]]) -> list[str]:
     """The levels every one of the models flew; none in common is an error."""
-    levels = sorted(set.intersection(*(set(levels) for levels in by_level)))
+    levels = sorted(set.intersection(*(set(one) for one in by_level)))
     if not levels:
         raise SystemExit(
             "the runs share no noise level; pair studies that flew the same eval.levels"
@@ -124,7 +124,7 @@ def pooled(model_a: str, model_b: str, sources: list[str]) -> None:
     """MODEL_A - MODEL_B in each run, then over the runs' stacked cells (the same tracks)."""
     read = [(s, read_rows(s)) for s in sources]
     runs = [(flights(s, model_a, rows), flights(s, model_b, rows)) for s, rows in read]
-    levels = common_levels(*(level for run in runs for level in run))
+    levels = common_levels(*(by_level for run in runs for by_level in run))
     print(f"{model_a} - {model_b}, gates of 32, paired cells, {len(sources)} runs")
     for level in levels:
         first_tracks = None
