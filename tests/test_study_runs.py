@@ -16,8 +16,10 @@ from tests.conftest import analysis_script
 RUNS = sorted((Path(__file__).parents[1] / "docs" / "study-runs").glob("*/flights.csv"))
 
 
-def test_the_four_surviving_study_runs_are_kept():
-    assert [p.parent.name for p in RUNS] == ["16cf23fa", "1f29474f", "4486650b", "80469ebc"]
+def test_the_study_runs_cited_are_kept_whole():
+    assert {"16cf23fa", "1f29474f", "4486650b", "80469ebc"} <= {p.parent.name for p in RUNS}
+    for flights in RUNS:
+        assert all((flights.parent / f).is_file() for f in ("table1.csv", "comparisons.csv"))
 
 
 @pytest.mark.parametrize("flights", RUNS, ids=[p.parent.name for p in RUNS])
