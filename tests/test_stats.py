@@ -36,6 +36,48 @@ def test_one_seed_resamples_tracks_only():
     assert draws.std() == pytest.approx(np.arange(10).std() / np.sqrt(10), rel=0.03)
 
 
+def test_nested_bootstrap_of_one_group_is_the_two_way_bootstrap():
+    cells = np.random.default_rng(6).normal(size=(3, 12))
+    nested = stats.nested_bootstrap_means([cells], draws=20000, seed=1)
+    two_way = stats.bootstrap_means(cells, draws=20000, seed=2)
+    assert nested.mean() == pytest.approx(two_way.mean(), abs=0.01)
+    assert nested.std() == pytest.approx(two_way.std(), rel=0.03)
+
+
+def test_nested_bootstrap_resamples_the_groups_themselves():
+    """Groups that are constant grids: each draw is the mean of as many groups drawn with
+    replacement, so two groups 0 and 4 give 0, 2, 4 with chances 1/4, 1/2, 1/4, and five give
+    the spread of the five constants over sqrt(5); seeds and tracks add nothing."""
+    two = stats.nested_bootstrap_means([np.zeros((3, 8)), np.full((2, 8), 4.0)], draws=20000)
+    values, counts = np.unique(two, return_counts=True)
+    np.testing.assert_allclose(values, [0.0, 2.0, 4.0])
+    np.testing.assert_allclose(counts / two.size, [0.25, 0.5, 0.25], atol=0.015)
+    constants = np.array([1.0, 3.0, 4.0, 8.0, 9.0])
+    five = stats.nested_bootstrap_means([np.full((3, 8), c) for c in constants], draws=20000)
+    assert five.std() == pytest.approx(constants.std() / np.sqrt(5), rel=0.03)
+    interval = stats.nested_bootstrap_interval([np.full((3, 8), c) for c in constants])
+    assert constants.min() <= interval.low < interval.mean == constants.mean() < interval.high
+
+
+def test_nested_bootstrap_refuses_groups_on_other_tracks():
+    with pytest.raises(ValueError, match="the same tracks, got track counts \\[3, 4\\]"):
+        stats.nested_bootstrap_means([np.zeros((2, 3)), np.zeros((2, 4))])
+    with pytest.raises(ValueError, match="no groups"):
+        stats.nested_bootstrap_means([])
+
+
+def test_pooled_difference_of_identical_and_shifted_models():
+    rng = np.random.default_rng(7)
+    b = [rng.integers(0, 25, size=(3, 20)).astype(float) for _ in range(3)]
+    same = stats.pooled_paired_difference([g.copy() for g in b], b)
+    assert same.p_value == 1.0 and same.mean == same.low == same.high == 0.0
+    a = [g + shift + rng.normal(0, 1.0, size=g.shape) for g, shift in zip(b, (2.0, 3.0, 4.0))]
+    shifted = stats.pooled_paired_difference(a, b)
+    assert shifted.p_value < 0.001 and 1.5 < shifted.low < 3.0 < shifted.high < 4.5
+    with pytest.raises(ValueError, match="as many"):
+        stats.pooled_paired_difference(a, b[:2])
+
+
 def test_identical_models_give_p_one():
     a = np.random.default_rng(2).integers(0, 33, size=(3, 20)).astype(float)
     result = stats.paired_difference(a, a.copy())
@@ -65,7 +107,8 @@ def test_sign_flip_p_matches_exact_enumeration():
     observed = abs(d.mean())
     patterns = np.array(list(itertools.product([-1.0, 1.0], repeat=d.size)))
     exact = np.mean(np.abs(patterns @ d.ravel()) / d.size >= observed - 1e-12)
-    assert stats.sign_flip_p_value(d, draws=40000) == pytest.approx(exact, abs=0.01)
+    assert stats.sign_flip_p_value(d, draws=40) == pytest.approx(exact, abs=0.05)  # sampled
+    assert stats.sign_flip_p_value(d) == exact  # 64 patterns: enumerated
 
 
 def test_mismatched_cells_are_an_error():

@@ -13,11 +13,14 @@ import pytest
 from pipeline import stats
 from tests.conftest import analysis_script
 
+HARDER_TRACK_RUNS = ("b7b6b793", "4486650b", "80469ebc")  # three CM-VAEs, the same tracks
 RUNS = sorted((Path(__file__).parents[1] / "docs" / "study-runs").glob("*/flights.csv"))
 
 
 def test_the_study_runs_cited_are_kept_whole():
-    assert {"16cf23fa", "1f29474f", "4486650b", "80469ebc"} <= {p.parent.name for p in RUNS}
+    assert {"16cf23fa", "1f29474f", "4486650b", "80469ebc", "b7b6b793"} <= {
+        p.parent.name for p in RUNS
+    }
     for flights in RUNS:
         assert all((flights.parent / f).is_file() for f in ("table1.csv", "comparisons.csv"))
 
@@ -42,3 +45,19 @@ def test_kept_tables_follow_from_the_kept_flights(flights):
         d = stats.paired_difference(cells_a, cells_b)
         kept = [float(row[k]) for k in ("mean", "ci_low", "ci_high", "p_value")]
         assert kept == pytest.approx([d.mean, d.low, d.high, d.p_value], abs=1e-3)
+
+
+def test_the_pooled_figures_cited_follow_from_the_kept_flights(capsys):
+    """The three-training pool of docs/studies.md and the README (harder tracks, nested
+    bootstrap, sign flips by cell and by policy training), printed as they cite it."""
+    script = analysis_script("paired_studies")
+    harder = [str(RUNS[0].parents[1] / r / "flights.csv") for r in HARDER_TRACK_RUNS]
+    script.pooled("BCE-UI5", "BC", harder)
+    printed = capsys.readouterr().out
+    for line in (
+        "(2,3) pooled: 25.49 - 27.87 = -2.38 [-5.57, -0.33], p 0.0002 (180 cells), "
+        "p 0.0039 by training (9 of 9 below zero)",
+        "(2.5,3.5) pooled: 20.62 - 23.29 = -2.68 [-5.60, -0.37], p 0.0002 (180 cells), "
+        "p 0.0039 by training (9 of 9 below zero)",
+    ):
+        assert line in printed

@@ -13,11 +13,12 @@ Two uses:
 - `RUN_A MODEL_A RUN_B MODEL_B`: MODEL_A of one run against MODEL_B of another (a lever in its
   own study against the default);
 - `--pool MODEL_A MODEL_B RUN [RUN ...]`: MODEL_A - MODEL_B within each run (its own
-  comparison), then over all the runs together, their (training, track) cells stacked along
-  the training axis, as for studies of several CM-VAE trainings on the same tracks. The pooled
-  bootstrap resamples the trainings as exchangeable, so the spread between CM-VAE trainings
-  counts only through the policy trainings built on each: with a few CM-VAE trainings its
-  interval is narrower than one that resampled the CM-VAEs themselves could be.
+  comparison), then over all the runs together, as for studies of several CM-VAE trainings on
+  the same tracks: each run weighs the same, the interval is the nested bootstrap (runs, then
+  each run's policy seeds, with the tracks crossed; `stats.nested_bootstrap_means`), so the
+  spread between CM-VAE trainings widens it; p is the sign-flip test over every cell, then
+  over whole policy trainings (each training's mean over the tracks), which does not take a
+  training's cells as independent.
 
 Usage: .venv/bin/python docs/analysis/paired_studies.py RUN_A MODEL_A RUN_B MODEL_B
        .venv/bin/python docs/analysis/paired_studies.py --pool MODEL_A MODEL_B RUN [RUN ...]
@@ -103,12 +104,18 @@ def run_name(source: str) -> str:
     return Path(source).parent.name if Path(source).is_file() else source[:8]
 
 
-def difference_line(label: str, a: np.ndarray, b: np.ndarray) -> str:
-    d = stats.paired_difference(a, b)
+def difference_line(
+    label: str, mean_a: float, mean_b: float, d: stats.PairedDifference, cells: int
+) -> str:
     return (
-        f"{label}: {a.mean():.2f} - {b.mean():.2f} = {d.mean:+.2f} "
-        f"[{d.low:+.2f}, {d.high:+.2f}], p {d.p_value:.4f} ({a.size} cells)"
+        f"{label}: {mean_a:.2f} - {mean_b:.2f} = {d.mean:+.2f} "
+        f"[{d.low:+.2f}, {d.high:+.2f}], p {d.p_value:.4f} ({cells} cells)"
     )
+
+
+def study_line(label: str, a: np.ndarray, b: np.ndarray) -> str:
+    """One study's difference, as its comparisons.csv gives it."""
+    return difference_line(label, a.mean(), b.mean(), stats.paired_difference(a, b), a.size)
 
 
 def main(run_a: str, model_a: str, run_b: str, model_b: str) -> None:
@@ -117,18 +124,18 @@ def main(run_a: str, model_a: str, run_b: str, model_b: str) -> None:
         f"{model_a} ({run_name(run_a)}) - {model_b} ({run_name(run_b)}), gates of 32, paired cells"
     )
     for level in common_levels(a, b):
-        print(difference_line(level, *paired_cells(a, b, level)))
+        print(study_line(level, *paired_cells(a, b, level)))
 
 
 def pooled(model_a: str, model_b: str, sources: list[str]) -> None:
-    """MODEL_A - MODEL_B in each run, then over the runs' stacked cells (the same tracks)."""
+    """MODEL_A - MODEL_B in each run, then over the runs (same tracks), each weighing the same."""
     read = [(s, read_rows(s)) for s in sources]
     runs = [(flights(s, model_a, rows), flights(s, model_b, rows)) for s, rows in read]
     levels = common_levels(*(by_level for run in runs for by_level in run))
     print(f"{model_a} - {model_b}, gates of 32, paired cells, {len(sources)} runs")
     for level in levels:
         first_tracks = None
-        stacked_a, stacked_b = [], []
+        runs_a, runs_b = [], []
         for source, (a, b) in zip(sources, runs):
             cells_a, cells_b = paired_cells(a, b, level)
             tracks = sorted({(r["track"], r["track_seed"]) for r in a[level]})
@@ -138,10 +145,20 @@ def pooled(model_a: str, model_b: str, sources: list[str]) -> None:
                     "the same study.seed, study.tracks and eval.levels"
                 )
             first_tracks = tracks
-            print(difference_line(f"{level} {run_name(source)}", cells_a, cells_b))
-            stacked_a.append(cells_a)
-            stacked_b.append(cells_b)
-        print(difference_line(f"{level} pooled", np.vstack(stacked_a), np.vstack(stacked_b)))
+            print(study_line(f"{level} {run_name(source)}", cells_a, cells_b))
+            runs_a.append(cells_a)
+            runs_b.append(cells_b)
+        d = stats.pooled_paired_difference(runs_a, runs_b)
+        mean_a, mean_b = (np.mean([cells.mean() for cells in r]) for r in (runs_a, runs_b))
+        cells = sum(c.size for c in runs_a)
+        # the cells of one policy training share its weights: flipping whole trainings is the
+        # test that does not take them as independent (coarse: 2^trainings sign patterns)
+        by_training = np.concatenate([(a - b).mean(axis=1) for a, b in zip(runs_a, runs_b)])
+        print(
+            difference_line(f"{level} pooled", mean_a, mean_b, d, cells)
+            + f", p {stats.sign_flip_p_value(by_training):.4f} by training"
+            + f" ({np.count_nonzero(by_training < 0)} of {by_training.size} below zero)"
+        )
 
 
 if __name__ == "__main__":
