@@ -9,7 +9,7 @@ STAMP := $(VENV)/.installed-stamp
 .DEFAULT_GOAL := help
 UI_PORT ?= 5000
 UI_STORE = $${MLFLOW_TRACKING_URI:-sqlite:///$(CURDIR)/mlruns/mlflow.db}
-.PHONY: help setup all collect train-vae train-ensemble eval study ladder attitude dagger compare report figures sweep fly ui test test-fast bench lint clean-data
+.PHONY: help setup all collect train-vae train-ensemble eval study ladder attitude dagger compare report figures sweep fly ui test test-fast test-faults bench lint clean-data
 
 help: ## list the targets
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  make %-16s %s\n", $$1, $$2}'
@@ -87,6 +87,9 @@ lint: setup ## ruff (lint rules, formatting) and mypy (types of pipeline/, setti
 
 test-fast: setup ## the unit tests only, about a minute (pytest -m "not slow and not faults")
 	$(PY) -m pytest -q -m "not slow and not faults" $(PYTEST_ARGS)
+
+test-faults: setup ## the fault suite at 5 stop points per stage (make test stops each stage at 3)
+	FAULT_POINTS=$(or $(FAULT_POINTS),5) $(PY) -m pytest -q -m faults $(PYTEST_ARGS)
 
 clean-data: ## remove datasets/$(SCALE)
 	rm -rf datasets/$(SCALE)

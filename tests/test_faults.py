@@ -37,7 +37,11 @@ from tests.conftest import copy_store, tracking_uri
 
 pytestmark = pytest.mark.faults
 
-POINTS = 5  # stop points per stage
+# Stop points per stage: 3 in `make test` (a SIGTERM, a SIGKILL, one drawn), 5 in `make
+# test-faults`; the schedule's first points are the same whatever the count.
+POINTS = int(os.environ.get("FAULT_POINTS", "3"))
+if POINTS < 2:
+    raise ValueError(f"FAULT_POINTS={POINTS}: give at least 2 (a SIGTERM and a SIGKILL per stage)")
 SIGNALS = (signal.SIGTERM, signal.SIGKILL)
 SMALL_COLLECT = [
     "collect.perception.images=60",
