@@ -88,7 +88,7 @@ lint: setup ## ruff (lint rules, formatting) and mypy (types of pipeline/, setti
 test-fast: setup ## the unit tests only, about a minute (pytest -m "not slow and not faults")
 	$(PY) -m pytest -q -m "not slow and not faults" $(PYTEST_ARGS)
 
-test-faults: setup ## the fault suite at 5 stop points per stage (make test stops each stage at 3)
+test-faults: setup ## the fault suite at 5 stop points per stage (make test stops each stage at 2)
 	FAULT_POINTS=$(or $(FAULT_POINTS),5) $(PY) -m pytest -q -m faults $(PYTEST_ARGS)
 
 clean-data: ## remove datasets/$(SCALE)

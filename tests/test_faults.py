@@ -37,9 +37,9 @@ from tests.conftest import copy_store, tracking_uri
 
 pytestmark = pytest.mark.faults
 
-# Stop points per stage: 3 in `make test` (a SIGTERM, a SIGKILL, one drawn), 5 in `make
-# test-faults`; the schedule's first points are the same whatever the count.
-POINTS = int(os.environ.get("FAULT_POINTS", "3"))
+# Stop points per stage: 2 in `make test` (a SIGTERM and a SIGKILL, each at a drawn moment),
+# 5 in `make test-faults`; the schedule's first points are the same whatever the count.
+POINTS = int(os.environ.get("FAULT_POINTS", "2"))
 if POINTS < 2:
     raise ValueError(f"FAULT_POINTS={POINTS}: give at least 2 (a SIGTERM and a SIGKILL per stage)")
 SIGNALS = (signal.SIGTERM, signal.SIGKILL)
