@@ -13,6 +13,7 @@ import os
 import signal
 import sys
 import threading
+from collections.abc import Callable
 from types import FrameType
 
 # Why a deadline: the unwinding runs other libraries' cleanup (MLflow joins its
@@ -35,11 +36,16 @@ REDELIVER_S = 0.01
 # Why a stop also waits for a worker's launch: raised inside multiprocessing's Process.start,
 # after the child is spawned but before its preparation data is written to it, the exception
 # leaves a child that reads an empty pipe and dies printing a traceback (`EOFError: Ran out of
-# input`, seen once in the collect fault tests). The launch takes milliseconds.
-LAUNCH_FUNCTIONS = (("multiprocessing.process", "start"),)
+# input`). The same traceback follows a stop inside Pool.__init__ after its workers are
+# spawned (seen in CI after the first case was fixed): the half-built pool is never terminated,
+# so at exit multiprocessing ends its daemonic workers, the pool's worker-handler thread
+# (already running) starts replacements, and the exiting interpreter abandons them mid-launch.
+# Both take milliseconds. `docs/analysis/stop_pool_builds.py` counts such stops.
+LAUNCH_FUNCTIONS = (("multiprocessing.process", "start"), ("multiprocessing.pool", "__init__"))
 
 _received: signal.Signals | None = None
 _raised = False
+_previous_unraisablehook: Callable[[sys.UnraisableHookArgs], None] = sys.unraisablehook
 
 
 class Interrupted(KeyboardInterrupt):
@@ -69,12 +75,29 @@ def _raise_interrupted(signum: int, frame: FrameType | None) -> None:
     if _raised:  # a second signal during the unwinding must not cut the cleanup short
         return
     if _must_wait(frame):
-        again = threading.Timer(REDELIVER_S, os.kill, (os.getpid(), _received))
-        again.daemon = True
-        again.start()
+        _deliver_again()
         return
     _raised = True
     raise Interrupted(_received.name)
+
+
+def _deliver_again() -> None:
+    assert _received is not None
+    again = threading.Timer(REDELIVER_S, os.kill, (os.getpid(), _received))
+    again.daemon = True
+    again.start()
+
+
+def _unless_a_swallowed_stop(unraisable: sys.UnraisableHookArgs) -> None:
+    """Python swallows an exception raised inside a finalizer or `__del__` (it only prints
+    "Exception ignored in"), so a stop that landed in one would be lost and the stage would run
+    on: it is delivered again instead (seen in `docs/analysis/stop_pool_builds.py`)."""
+    global _raised
+    if isinstance(unraisable.exc_value, Interrupted):
+        _raised = False
+        _deliver_again()
+        return
+    _previous_unraisablehook(unraisable)
 
 
 def _exit_now(signum: signal.Signals) -> None:
@@ -90,10 +113,13 @@ def _exit_now(signum: signal.Signals) -> None:
 
 def install() -> None:
     """Route SIGTERM and SIGINT through `Interrupted` (main thread only, as Python requires)."""
-    global _received, _raised
+    global _received, _raised, _previous_unraisablehook
     _received, _raised = None, False
     for signum in (signal.SIGTERM, signal.SIGINT):
         signal.signal(signum, _raise_interrupted)
+    if sys.unraisablehook is not _unless_a_swallowed_stop:
+        _previous_unraisablehook = sys.unraisablehook
+        sys.unraisablehook = _unless_a_swallowed_stop
 
 
 def received() -> signal.Signals | None:

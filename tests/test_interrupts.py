@@ -45,8 +45,8 @@ def test_a_hanging_cleanup_exits_128_plus_the_signal_at_the_deadline():
 
 # A stop that arrives while the main thread is inside a function of a module named like
 # SQLAlchemy's (as a stage is while MLflow writes to its store), or inside multiprocessing's
-# Process.start (as a stage is while it launches a worker), lands when that function has
-# returned, not inside it.
+# Process.start or Pool.__init__ (as a stage is while it launches its workers), lands when that
+# function has returned, not inside it.
 STOP_INSIDE_A_CALL = textwrap.dedent(
     """
     import os, signal, sys, time
@@ -78,6 +78,7 @@ STOP_INSIDE_A_CALL = textwrap.dedent(
     [
         ("sqlalchemy.engine.stand_in", "transaction", "committed"),
         ("multiprocessing.process", "start", "committed"),
+        ("multiprocessing.pool", "__init__", "committed"),  # a pool's workers and its threads
         ("multiprocessing.process", "join", "None"),  # a wait on a worker is not deferred
     ],
 )
@@ -88,3 +89,41 @@ def test_a_stop_inside_a_store_call_or_a_launch_lands_after_it_returns(module, f
         text=True,
     )
     assert proc.stdout.split() == [returned, "stopped", "after", "it"], proc.stderr
+
+
+# A stop that lands while a finalizer runs (as multiprocessing's semaphore cleanup does when the
+# garbage collector frees a pool's lock) is not swallowed with the finalizer's exception: the
+# stage still stops, and the log shows no "Exception ignored" traceback.
+STOP_INSIDE_A_FINALIZER = textwrap.dedent(
+    """
+    import os, signal, time, weakref
+    from pipeline import interrupts
+    interrupts.install()
+
+    def finalizer():
+        os.kill(os.getpid(), signal.SIGTERM)
+        until = time.monotonic() + 0.3
+        while time.monotonic() < until:
+            pass
+
+    class Resource:
+        pass
+
+    resource = Resource()
+    weakref.finalize(resource, finalizer)
+    try:
+        del resource
+        time.sleep(5)
+        print("not stopped", flush=True)
+    except interrupts.Interrupted:
+        print("stopped after it", flush=True)
+    """
+)
+
+
+def test_a_stop_inside_a_finalizer_is_not_swallowed():
+    proc = subprocess.run(
+        [sys.executable, "-c", STOP_INSIDE_A_FINALIZER], capture_output=True, text=True
+    )
+    assert proc.stdout.split() == ["stopped", "after", "it"], proc.stderr
+    assert "Exception ignored" not in proc.stderr, proc.stderr
