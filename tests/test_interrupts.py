@@ -45,8 +45,8 @@ def test_a_hanging_cleanup_exits_128_plus_the_signal_at_the_deadline():
 
 # A stop that arrives while the main thread is inside a function of a module named like
 # SQLAlchemy's (as a stage is while MLflow writes to its store), or inside multiprocessing's
-# Process.start or Pool.__init__ (as a stage is while it launches its workers), lands when that
-# function has returned, not inside it.
+# Process.start (as a stage is while it launches a worker), lands when that function has
+# returned, not inside it.
 STOP_INSIDE_A_CALL = textwrap.dedent(
     """
     import os, signal, sys, time
@@ -78,7 +78,6 @@ STOP_INSIDE_A_CALL = textwrap.dedent(
     [
         ("sqlalchemy.engine.stand_in", "transaction", "committed"),
         ("multiprocessing.process", "start", "committed"),
-        ("multiprocessing.pool", "__init__", "committed"),  # a pool's workers and its threads
         ("multiprocessing.process", "join", "None"),  # a wait on a worker is not deferred
     ],
 )
@@ -89,6 +88,50 @@ def test_a_stop_inside_a_store_call_or_a_launch_lands_after_it_returns(module, f
         text=True,
     )
     assert proc.stdout.split() == [returned, "stopped", "after", "it"], proc.stderr
+
+
+# A stop that arrives while a real spawn pool is being built, after its workers are spawned
+# (here: as its first handler thread starts), lands once the pool exists, so the stage's
+# `finally` terminates it; raised inside, it left a pool nothing terminated, whose handler
+# thread started a replacement worker at exit that the interpreter abandoned mid-launch.
+STOP_WHILE_A_POOL_IS_BUILT = textwrap.dedent(
+    """
+    import multiprocessing, os, signal, threading, time
+    from pipeline import interrupts
+    interrupts.install()
+    start = threading.Thread.start
+    sent = []
+
+    def start_then_stop(thread):
+        start(thread)
+        if not sent:
+            sent.append(thread.name)
+            os.kill(os.getpid(), signal.SIGTERM)
+
+    pool = None
+    try:
+        threading.Thread.start = start_then_stop
+        pool = multiprocessing.get_context("spawn").Pool(2)
+        threading.Thread.start = start
+        time.sleep(5)
+        print("not stopped", flush=True)
+    except interrupts.Interrupted:
+        print("built" if pool is not None else "unbuilt", "stopped", flush=True)
+    finally:
+        threading.Thread.start = start
+        if pool is not None:
+            pool.terminate()
+            pool.join()
+    """
+)
+
+
+def test_a_stop_while_a_pool_is_built_lands_after_it_is_built():
+    proc = subprocess.run(
+        [sys.executable, "-c", STOP_WHILE_A_POOL_IS_BUILT], capture_output=True, text=True
+    )
+    assert proc.stdout.split() == ["built", "stopped"], proc.stdout + proc.stderr
+    assert "Traceback" not in proc.stderr, proc.stderr
 
 
 # A stop that lands while a finalizer runs (as multiprocessing's semaphore cleanup does when the

@@ -4,10 +4,11 @@ Why this exists: the fault tests stop a real stage at a few drawn moments, so a 
 wrong once in 30 shows up as a rare CI failure. This loop builds spawn pools the way
 `pipeline.executor` does (with `pipeline.interrupts` installed), sends SIGTERM at a seeded
 random moment, and counts the stops that did not end as they must: exit 143 and no traceback
-from the process or its workers in the log. Measured on 2026-12-21 (2 cores, alone), the same
-seeded moments for both: at 87d819a 3 bad stops of 40 with `--seed 1` (two EOFErrors from an
-abandoned worker, one stop swallowed in a finalizer) and 5 of 150 with `--seed 5`; with the
-pool deferral and the finalizer hook 0 of 40 and 0 of 150.
+from the process or its workers in the log (it exits 1 if any did). Measured on 2026-12-21
+(2 cores, alone), the same seeded moments for both: at 87d819a 3 bad stops of 40 with
+`--seed 1` (two EOFErrors from an abandoned worker, one stop swallowed in a finalizer) and 5
+of 150 with `--seed 5`; with the pool deferral and the finalizer hook 0 of 40 and 0 of 150
+(`--seed 0` found none in 40 at 87d819a: the rate is about one in 25).
 
     python docs/analysis/stop_pool_builds.py --stops 150 --seed 5
 """
@@ -79,6 +80,7 @@ def main() -> None:
             bad += 1
             print(f"stop {stop}: exit {proc.returncode}\n{log}", flush=True)
     print(f"{bad} bad stops of {args.stops}")
+    sys.exit(1 if bad else 0)
 
 
 if __name__ == "__main__":
