@@ -1,7 +1,7 @@
 """Stop a process that builds and ends worker pools at random moments, and count bad stops.
 
 Why this exists: the fault tests stop a real stage at a few drawn moments, so a stop that goes
-wrong once in 30 shows up as a rare CI failure. This loop builds spawn pools the way
+wrong once in 25 shows up as a rare CI failure. This loop builds spawn pools the way
 `pipeline.executor` does (with `pipeline.interrupts` installed), sends SIGTERM at a seeded
 random moment, and counts the stops that did not end as they must: exit 143 and no traceback
 from the process or its workers in the log (it exits 1 if any did). Measured on 2026-12-21
