@@ -12,8 +12,10 @@ from pipeline.stages import fly
 @pytest.fixture
 def fly_command(capsys):
     """`python -m pipeline.stages.fly ARGS` run in this process (its command-line wrapper,
-    exit status and stderr), the signal handlers it installs put back afterwards."""
+    exit status and stderr), the signal handlers and unraisable hook it installs put back
+    afterwards."""
     handlers = {s: signal.getsignal(s) for s in (signal.SIGTERM, signal.SIGINT)}
+    unraisablehook = sys.unraisablehook
 
     def run(*overrides: str) -> tuple[int, str]:
         with pytest.raises(SystemExit) as exited:
@@ -23,6 +25,7 @@ def fly_command(capsys):
     yield run
     for signum, handler in handlers.items():
         signal.signal(signum, handler)
+    sys.unraisablehook = unraisablehook
 
 
 @pytest.mark.slow  # the fly stage in a subprocess, as a user runs it
