@@ -100,12 +100,12 @@ STOP_WHILE_A_POOL_IS_BUILT = textwrap.dedent(
     from pipeline import interrupts
     interrupts.install()
     start = threading.Thread.start
-    sent = []
+    stop_sent = threading.Event()
 
     def start_then_stop(thread):
         start(thread)
-        if not sent:
-            sent.append(thread.name)
+        if not stop_sent.is_set():
+            stop_sent.set()
             os.kill(os.getpid(), signal.SIGTERM)
 
     pool = None
