@@ -13,12 +13,12 @@ import pytest
 from pipeline import stats
 from tests.conftest import analysis_script
 
-HARDER_TRACK_RUNS = ("b7b6b793", "4486650b", "80469ebc")  # three CM-VAEs, the same tracks
+HARDER_TRACK_RUNS = ("b7b6b793", "4486650b", "80469ebc", "fa5c217e")  # CM-VAEs, the same tracks
 RUNS = sorted((Path(__file__).parents[1] / "docs" / "study-runs").glob("*/flights.csv"))
 
 
 def test_the_study_runs_cited_are_kept_whole():
-    assert {"16cf23fa", "1f29474f", "4486650b", "80469ebc", "b7b6b793"} <= {
+    assert {"16cf23fa", "1f29474f", "4486650b", "80469ebc", "b7b6b793", "fa5c217e"} <= {
         p.parent.name for p in RUNS
     }
     for flights in RUNS:
@@ -47,17 +47,36 @@ def test_kept_tables_follow_from_the_kept_flights(flights):
         assert kept == pytest.approx([d.mean, d.low, d.high, d.p_value], abs=1e-3)
 
 
-def test_the_pooled_figures_cited_follow_from_the_kept_flights(capsys):
-    """The three-training pool of docs/studies.md and the README (harder tracks, nested
-    bootstrap, sign flips by cell and by policy training), printed as they cite it."""
+@pytest.mark.parametrize(
+    "runs, lines",
+    [
+        (
+            HARDER_TRACK_RUNS[:3],
+            (
+                "(2,3) pooled: 25.49 - 27.87 = -2.38 [-5.57, -0.33], p 0.0002 (180 cells), "
+                "p 0.0039 by training (9 of 9 below zero)",
+                "(2.5,3.5) pooled: 20.62 - 23.29 = -2.68 [-5.60, -0.37], p 0.0002 (180 cells), "
+                "p 0.0039 by training (9 of 9 below zero)",
+            ),
+        ),
+        (
+            HARDER_TRACK_RUNS,
+            (
+                "(2,3) pooled: 26.02 - 28.03 = -2.00 [-4.63, -0.28], p 0.0002 (240 cells), "
+                "p 0.0007 by training (12 of 12 below zero)",
+                "(2.5,3.5) pooled: 21.06 - 23.27 = -2.21 [-4.83, -0.06], p 0.0002 (240 cells), "
+                "p 0.0007 by training (12 of 12 below zero)",
+            ),
+        ),
+    ],
+    ids=["three", "four"],
+)
+def test_the_pooled_figures_cited_follow_from_the_kept_flights(runs, lines, capsys):
+    """The three- and four-training pools of docs/studies.md and the README (harder tracks,
+    nested bootstrap, sign flips by cell and by policy training), printed as they cite them."""
     script = analysis_script("paired_studies")
-    harder = [str(RUNS[0].parents[1] / r / "flights.csv") for r in HARDER_TRACK_RUNS]
+    harder = [str(RUNS[0].parents[1] / r / "flights.csv") for r in runs]
     script.pooled("BCE-UI5", "BC", harder)
     printed = capsys.readouterr().out
-    for line in (
-        "(2,3) pooled: 25.49 - 27.87 = -2.38 [-5.57, -0.33], p 0.0002 (180 cells), "
-        "p 0.0039 by training (9 of 9 below zero)",
-        "(2.5,3.5) pooled: 20.62 - 23.29 = -2.68 [-5.60, -0.37], p 0.0002 (180 cells), "
-        "p 0.0039 by training (9 of 9 below zero)",
-    ):
+    for line in lines:
         assert line in printed
