@@ -9,20 +9,30 @@ STAMP := $(VENV)/.installed-stamp
 .DEFAULT_GOAL := help
 UI_PORT ?= 5000
 UI_STORE = $${MLFLOW_TRACKING_URI:-sqlite:///$(CURDIR)/mlruns/mlflow.db}
-.PHONY: help setup all collect train-vae train-ensemble eval study ladder attitude dagger compare report figures sweep fly ui test test-fast test-faults bench lint clean-data
+.PHONY: help setup lock all collect train-vae train-ensemble eval study ladder attitude dagger compare report figures sweep fly ui test test-fast test-faults bench lint clean-data
 
 help: ## list the targets
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  make %-16s %s\n", $$1, $$2}'
 	@echo "  variables: SCALE=smoke|default|paper (now $(SCALE)), ARGS=\"hydra overrides\""
 
-$(STAMP): pyproject.toml
+$(STAMP): pyproject.toml constraints.txt
 	python3 -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q torch==2.13.0
-	$(PY) -m pip install -q -e '.[test]'
+	$(PY) -m pip install -q -c constraints.txt -e '.[test]'
 	touch $(STAMP)
 
-setup: $(STAMP) ## create .venv and install the package with its test extras
+setup: $(STAMP) ## create .venv and install the package with its test extras, at constraints.txt's versions
+
+LOCK_VENV := .lock-venv
+lock: ## re-resolve pyproject.toml's ranges in a scratch venv and pin the result in constraints.txt
+	rm -rf $(LOCK_VENV) && python3 -m venv $(LOCK_VENV)
+	$(LOCK_VENV)/bin/python -m pip install -q --upgrade pip
+	$(LOCK_VENV)/bin/python -m pip install -q torch==2.13.0
+	$(LOCK_VENV)/bin/python -m pip install -q -e '.[test]'
+	{ sed -n '/^#/p' constraints.txt; \
+	  $(LOCK_VENV)/bin/python -m pip freeze --exclude-editable | sed 's/+cpu$$//'; } > constraints.txt.tmp
+	mv constraints.txt.tmp constraints.txt && rm -rf $(LOCK_VENV)
 
 all: collect train-vae train-ensemble dagger eval report ## the main job: every stage of the paper's pipeline in order at SCALE
 
