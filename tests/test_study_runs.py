@@ -18,9 +18,8 @@ RUNS = sorted((Path(__file__).parents[1] / "docs" / "study-runs").glob("*/flight
 
 
 def test_the_study_runs_cited_are_kept_whole():
-    assert {"16cf23fa", "1f29474f", "4486650b", "80469ebc", "b7b6b793", "fa5c217e"} <= {
-        p.parent.name for p in RUNS
-    }
+    cited = {"16cf23fa", "1f29474f", *HARDER_TRACK_RUNS}  # the third seed's two studies
+    assert cited <= {p.parent.name for p in RUNS}
     for flights in RUNS:
         assert all((flights.parent / f).is_file() for f in ("table1.csv", "comparisons.csv"))
 
