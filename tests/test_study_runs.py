@@ -6,11 +6,14 @@ comparisons.csv; this recomputes both from flights.csv with the study's own stat
 kept flights fails here."""
 
 import csv
+from collections import defaultdict
 from pathlib import Path
 
 import pytest
+from omegaconf import OmegaConf
 
 from pipeline import stats
+from pipeline.sim.factory import build_track
 from tests.conftest import analysis_script
 
 HARDER_TRACK_RUNS = ("b7b6b793", "4486650b", "80469ebc", "fa5c217e")  # CM-VAEs, the same tracks
@@ -79,3 +82,56 @@ def test_the_pooled_figures_cited_follow_from_the_kept_flights(runs, lines, caps
     printed = capsys.readouterr().out
     for line in lines:
         assert line in printed
+
+
+@pytest.fixture(scope="module")
+def failures_beyond_training():
+    """docs/analysis/failures_beyond_training.py on the four kept harder-track runs."""
+    script = analysis_script("failures_beyond_training")
+    runs = [RUNS[0].parents[1] / r for r in HARDER_TRACK_RUNS]
+    return script, runs, script.main("BCE-UI5", "BC", runs)
+
+
+def test_the_failure_classes_account_for_every_kept_flight(failures_beyond_training):
+    """Gates reached and failed, summed over both classes, are those of flights.csv."""
+    script, runs, result = failures_beyond_training
+    reached, failed = defaultdict(int), defaultdict(int)
+    for run in runs:
+        for row in csv.DictReader((run / "flights.csv").open()):
+            level = f"({float(row['radius_noise']):g},{float(row['height_noise']):g})"
+            lost = row["ending"] in script.FAILED
+            reached[(row["model"], level)] += min(int(row["gates_passed"]) + lost, 32)
+            failed[(row["model"], level)] += lost
+    assert failed[("BC", "(2,3)")] > 0 and failed[("expert", "(2,3)")] == 0
+    assert {k: sum(c[0] for c in v.values()) for k, v in result["counts"].items()} == reached
+    assert {k: sum(c[1] for c in v.values()) for k, v in result["counts"].items()} == failed
+
+
+def test_training_tracks_never_step_beyond_their_bounds_and_harder_ones_do(
+    failures_beyond_training,
+):
+    """The class boundary is the training tracks' own: no gate of 200 tracks drawn at
+    collect.policy's noise lies beyond it, while the harder levels' tracks often do."""
+    script, runs, _ = failures_beyond_training
+    config = OmegaConf.to_container(OmegaConf.load(runs[0] / "config.yaml"), resolve=True)
+    bounds = script.training_bounds(config)
+    policy = config["collect"]["policy"]
+
+    def beyond(radius_noise: float, height_noise: float) -> int:
+        tracks = [build_track(config, radius_noise, height_noise, seed) for seed in range(200)]
+        return sum(script.beyond_training(t, k, bounds) for t in tracks for k in range(8))
+
+    assert bounds == (policy["height_noise"], 2 * policy["radius_noise"])
+    assert beyond(policy["radius_noise"], policy["height_noise"]) == 0
+    assert beyond(2.0, 3.0) > 200
+
+
+def test_the_failures_beyond_training_cited_follow_from_the_kept_flights(failures_beyond_training):
+    """docs/studies.md's figures: no learned failure at a gate within the training tracks'
+    steps at (2,3), and BCE-UI5 - BC in the share of flights failing beyond them."""
+    _, _, result = failures_beyond_training
+    assert all(result["counts"][(m, "(2,3)")]["within"][1] == 0 for m in ("BC", "BCE-UI5"))
+    cited = {"(2,3)": (0.054, -0.008, 0.158, 0.0012), "(2.5,3.5)": (0.067, -0.013, 0.167, 0.0020)}
+    for level, figures in cited.items():
+        d, _, _ = result["pooled"][(level, "beyond")]
+        assert [d.mean, d.low, d.high, d.p_value] == pytest.approx(figures, abs=6e-4)
