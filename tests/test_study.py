@@ -211,3 +211,27 @@ def test_report_shows_the_latest_ranking_and_ladder_studies(smoke_study, tmp_pat
         assert f"<td>{model}</td>" in ladder
     assert "<td>BC-pose - BC</td>" in ladder and "<td>BC-att - BC</td>" in ladder
     assert "make attitude" in attitude  # the ladder's BC-att is a rung, not that study
+
+
+def test_uncertainty_beyond_training_flies_the_studys_own_flights(smoke_study):
+    """docs/analysis/uncertainty_beyond_training.py flies the study's BCE-UI1 flights again
+    (it stops if any differs from flights.csv), classes every step, and gives the failure
+    AUROCs the study logged for the same flights."""
+    script = analysis_script("uncertainty_beyond_training")
+    run_id = smoke_study["result"].run_id
+    overrides = [*smoke_study["overrides"], LEVELS, "study.seeds=[0,1]", "study.tracks=2"]
+    with tracking_uri(smoke_study["uri"]):
+        found = script.main(run_id, "BCE-UI1", overrides)
+        client = mlflow.MlflowClient(smoke_study["uri"])
+        children = client.search_runs(
+            [client.get_run(run_id).info.experiment_id],
+            f"tags.`mlflow.parentRunId` = '{run_id}'",
+        )
+    assert set(found) == {"(0,0)", "(1.5,2.5)"}
+    assert found["(0,0)"]["steps"]["beyond"] == 0 and found["(0,0)"]["steps"]["within"] > 0
+    for child in children:
+        name = child.data.tags["mlflow.runName"]
+        if name.startswith("BCE-UI1 "):
+            logged = {k: v for k, v in child.data.metrics.items() if k.startswith("failure_")}
+            level = name.removeprefix("BCE-UI1 ")
+            assert found[level]["failure_auroc"] == pytest.approx(logged, abs=1e-9)
