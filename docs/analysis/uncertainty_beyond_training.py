@@ -56,10 +56,10 @@ def study_heads(params: dict[str, str]) -> list[dict]:
 def fly_again(study_run: str, model: str, overrides: list[str]):
     """The model's flights of the study, flown again with per-step scores; checked against
     the study's flights.csv."""
-    tracking.setup(load_config(overrides))
+    cfg = load_config(overrides)
+    tracking.setup(cfg)
     params = mlflow.get_run(study_run).data.params
     heads = study_heads(params)
-    cfg = load_config(overrides)
     OmegaConf.update(cfg, "vae_run_id", params["lineage.vae_run_id"])  # the study's CM-VAE
     OmegaConf.update(cfg, "eval.models", [model])
     specs = closed_loop.model_specs(cfg)
