@@ -128,9 +128,12 @@ def test_training_tracks_never_step_beyond_their_bounds_and_harder_ones_do(
 
 def test_the_failures_beyond_training_cited_follow_from_the_kept_flights(failures_beyond_training):
     """docs/studies.md's figures: no learned failure at a gate within the training tracks'
-    steps at (2,3), and BCE-UI5 - BC in the share of flights failing beyond them."""
+    steps at (2,3), the height failures that undershot, and BCE-UI5 - BC in the share of
+    flights failing beyond the steps."""
     _, _, result = failures_beyond_training
     assert all(result["counts"][(m, "(2,3)")]["within"][1] == 0 for m in ("BC", "BCE-UI5"))
+    height = [c["height"] for c in result["counts"].values()]
+    assert (sum(c[2] for c in height), sum(c[1] for c in height)) == (326, 327)  # undershot
     cited = {"(2,3)": (0.054, -0.008, 0.158, 0.0012), "(2.5,3.5)": (0.067, -0.013, 0.167, 0.0020)}
     for level, figures in cited.items():
         d, _, _ = result["pooled"][(level, "beyond")]

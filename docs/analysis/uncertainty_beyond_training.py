@@ -43,6 +43,8 @@ from pipeline.sim.factory import build_track
 sys.path.insert(0, str(Path(__file__).parent))
 import failures_beyond_training as classes  # noqa: E402  (the gate classes: one definition)
 
+SIDES = ("within", "beyond")  # a step's gate against the training tracks' bounds
+
 
 def study_heads(params: dict[str, str]) -> list[dict]:
     """The study's trained ensembles, one {(kind, inputs): run id} per policy seed."""
@@ -117,7 +119,7 @@ def main(study_run: str, model: str, overrides: list[str]) -> dict:
         level = f"({rn:g},{hn:g})"
         labels = [step_classes(plain, r) for r in rows]
         flat = np.concatenate(labels)
-        found: dict = {"steps": {c: int((flat == i).sum()) for i, c in enumerate(classes.CLASSES)}}
+        found: dict = {"steps": {c: int((flat == i).sum()) for i, c in enumerate(SIDES)}}
         found["failure_auroc"] = closed_loop.failure_aurocs(rows, window)
         if not found["steps"]["beyond"] or not found["steps"]["within"]:
             print(f"{level}: steps {found['steps']}: nothing to compare")
