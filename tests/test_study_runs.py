@@ -13,6 +13,7 @@ import pytest
 from omegaconf import OmegaConf
 
 from pipeline import stats
+from pipeline.closed_loop import level_name
 from pipeline.sim.factory import build_track
 from tests.conftest import analysis_script
 
@@ -98,7 +99,7 @@ def test_the_failure_classes_account_for_every_kept_flight(failures_beyond_train
     reached, failed = defaultdict(int), defaultdict(int)
     for run in runs:
         for row in csv.DictReader((run / "flights.csv").open()):
-            level = f"({float(row['radius_noise']):g},{float(row['height_noise']):g})"
+            level = level_name((float(row["radius_noise"]), float(row["height_noise"])))
             lost = row["ending"] in script.FAILED
             reached[(row["model"], level)] += min(int(row["gates_passed"]) + lost, 32)
             failed[(row["model"], level)] += lost

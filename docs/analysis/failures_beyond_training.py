@@ -31,7 +31,7 @@ import numpy as np
 from omegaconf import OmegaConf
 
 from pipeline import stats
-from pipeline.closed_loop import FAILURES
+from pipeline.closed_loop import FAILURES, level_name
 from pipeline.sim.factory import build_track
 from pipeline.sim.track import Track
 
@@ -95,10 +95,15 @@ def classed_flights(run: Path) -> list[dict]:
             failed_at = step_class(track, passed, bounds) if failed else None
             climb = step(track, passed)[0] if failed else 0.0
             undershot = failed_at == "height" and (float(row["end_vertical_m"]) < 0) == (climb > 0)
-            level = f"({float(row['radius_noise']):g},{float(row['height_noise']):g})"
+            level = level_name((float(row["radius_noise"]), float(row["height_noise"])))
             flights.append(
-                {**row, "level": level, "reached": reached, "failed_at": failed_at}
-                | {"undershot": undershot}
+                {
+                    **row,
+                    "level": level,
+                    "reached": reached,
+                    "failed_at": failed_at,
+                    "undershot": undershot,
+                }
             )
     return flights
 

@@ -116,7 +116,7 @@ def main(study_run: str, model: str, overrides: list[str]) -> dict:
     out = {}
     print(f"{model} of study {study_run[:8]}: uncertainty score towards gates within / beyond")
     for (rn, hn), rows in sorted(by_level.items()):
-        level = f"({rn:g},{hn:g})"
+        level = closed_loop.level_name((rn, hn))
         labels = [step_classes(plain, r) for r in rows]
         flat = np.concatenate(labels)
         found: dict = {"steps": {c: int((flat == i).sum()) for i, c in enumerate(SIDES)}}
