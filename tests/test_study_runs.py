@@ -94,14 +94,16 @@ def failures_beyond_training():
 
 
 def test_the_failure_classes_account_for_every_kept_flight(failures_beyond_training):
-    """Gates reached and failed, summed over both classes, are those of flights.csv."""
+    """Gates reached and failed, summed over the classes, are those of flights.csv."""
     script, runs, result = failures_beyond_training
     reached, failed = defaultdict(int), defaultdict(int)
+    track = OmegaConf.load(runs[0] / "config.yaml").track
+    total = track.num_gates * track.laps
     for run in runs:
         for row in csv.DictReader((run / "flights.csv").open()):
             level = level_name((float(row["radius_noise"]), float(row["height_noise"])))
             lost = row["ending"] in script.FAILED
-            reached[(row["model"], level)] += min(int(row["gates_passed"]) + lost, 32)
+            reached[(row["model"], level)] += min(int(row["gates_passed"]) + lost, total)
             failed[(row["model"], level)] += lost
     assert failed[("BC", "(2,3)")] > 0 and failed[("expert", "(2,3)")] == 0
     assert {k: sum(c[0] for c in v.values()) for k, v in result["counts"].items()} == reached
@@ -120,7 +122,8 @@ def test_training_tracks_never_step_beyond_their_bounds_and_harder_ones_do(
 
     def beyond(radius_noise: float, height_noise: float) -> int:
         tracks = [build_track(config, radius_noise, height_noise, seed) for seed in range(200)]
-        return sum(script.beyond_training(t, k, bounds) for t in tracks for k in range(8))
+        gates = range(config["track"]["num_gates"])
+        return sum(script.beyond_training(t, k, bounds) for t in tracks for k in gates)
 
     assert bounds == (policy["height_noise"], 2 * policy["radius_noise"])
     assert beyond(policy["radius_noise"], policy["height_noise"]) == 0
