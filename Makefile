@@ -9,7 +9,7 @@ STAMP := $(VENV)/.installed-stamp
 .DEFAULT_GOAL := help
 UI_PORT ?= 5000
 UI_STORE = $${MLFLOW_TRACKING_URI:-sqlite:///$(CURDIR)/mlruns/mlflow.db}
-.PHONY: help setup lock all collect train-vae train-ensemble eval study ladder attitude dagger compare report figures sweep fly ui test test-fast test-faults bench lint clean-data
+.PHONY: help setup lock all collect train-vae train-ensemble eval study ladder attitude cautious dagger compare report figures sweep fly ui test test-fast test-faults bench lint clean-data
 
 help: ## list the targets
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  make %-16s %s\n", $$1, $$2}'
@@ -60,6 +60,9 @@ ladder: setup ## the oracle ladder as a study: BC on z, true gate pose, odometry
 
 attitude: setup ## the ranking on camera + IMU attitude: BC-att, BCE-UI1/3/5-att as a study (not in make all)
 	$(PY) -m pipeline.stages.study scale=$(SCALE) study=attitude $(ARGS)
+
+cautious: setup ## BCE-UI5 slowed where its members disagree, beside BC and BCE-UI5 on the harder tracks (not in make all)
+	$(PY) -m pipeline.stages.study scale=$(SCALE) study=cautious $(ARGS)
 
 compare: setup ## closed-loop sweeps of policy.propagation and policy.action (BCE-UI5; not in make all)
 	$(PY) -m pipeline.sweep --param policy.propagation=mc,unscented,mean \

@@ -67,7 +67,8 @@ def load_trained(
     needed = sorted({(spec.head, spec.inputs) for spec in specs.values()})
     heads, lineage = {}, {"lineage.vae_run_id": vae_run_id}
     for index, ids in enumerate(run_ids):
-        for kind, inputs in needed:
+        for key in needed:
+            kind, inputs = key
             on_latent = LATENT[0] in inputs  # such a head flies this encoder's z
             run_id, payload = load_policy_payload(
                 cfg,
@@ -81,6 +82,13 @@ def load_trained(
                 raise StageInputError(
                     f"train-ensemble run {run_id} was trained on policy.inputs={list(trained_on)}, "
                     f"the model needs {list(inputs)}; name a run trained on those inputs"
+                )
+            cautious = any(s.cautious for s in specs.values() if (s.head, s.inputs) == key)
+            if cautious and "validation_inputs" not in payload:
+                raise StageInputError(
+                    f"train-ensemble run {run_id} predates the cautious models (its payload "
+                    "keeps no validation frames to calibrate on); retrain it with make "
+                    "train-ensemble (make study retrains its own)"
                 )
             heads[(kind, inputs, index)] = payload
             name = kind if inputs == LATENT else f"{kind}_{inputs_tag(inputs).replace('+', '_')}"

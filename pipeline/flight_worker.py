@@ -115,7 +115,13 @@ def init_worker(
                 trained = {k: v for k, v in heads[key]["policy"].items() if k == "bc_latent"}
                 test_time = {**plain["policy"], **trained}
                 policy = policy_for(
-                    encoder, nets[key], spec, norm, test_time, gate_ranges=gate_ranges
+                    encoder,
+                    nets[key],
+                    spec,
+                    norm,
+                    test_time,
+                    gate_ranges=gate_ranges,
+                    validation=heads[key].get("validation_inputs"),
                 )
                 policies[(name, index)] = (policy, as_tensordict_policy(policy))
     _WORKER["policies"] = policies

@@ -290,6 +290,17 @@ class Unscented:
 
 
 @dataclass
+class Caution:
+    quantile: float = MISSING
+    floor: float = MISSING
+
+    def __post_init__(self) -> None:
+        fraction(self.quantile, "policy.caution.quantile")
+        if not 0.0 < self.floor <= 1.0:
+            raise ConfigError(f"policy.caution.floor must be in (0, 1], got {self.floor}")
+
+
+@dataclass
 class Policy:
     inputs: list[PolicyInput] = MISSING
     kinds: list[PolicyKind] = MISSING
@@ -310,6 +321,7 @@ class Policy:
     propagation: Propagation = MISSING
     action: Action = MISSING
     unscented: Unscented = MISSING
+    caution: Caution = MISSING
 
     def __post_init__(self) -> None:
         at_least_one(self, "policy", "members", "epochs", "bc_epochs", "batch_size")

@@ -204,6 +204,61 @@ def test_fleets_of_two_fly_the_jobs_in_order_and_the_expert_as_alone(smoke_model
         assert np.allclose(together.frames["state"][:, :3], b[:-1])
 
 
+def test_a_cautious_ensemble_acts_on_its_first_frame_as_the_rule_says_and_never_at_floor_one(
+    smoke_models,
+):
+    """The smoke ensemble calibrated on its own validation frames (train-ensemble keeps them),
+    flown beside BCE-UI5 on the same track and seeds: with a floor of 1 caution never acts
+    (the same flight); slowed on most frames (quantile 0.05), its first command, from the same
+    first frame and latent draws, is BCE-UI5's with vx, vy and the yaw rate scaled by one
+    factor below 1 and the climb rate kept."""
+    import torch
+
+    from pipeline.config import as_dict
+    from pipeline.models.predictive import SLOWED
+
+    models = "eval.models=[BCE-UI5,BCE-UI5-cautious]"
+    flown = {}
+    for caution in ("policy.caution.floor=1.0", "policy.caution.quantile=0.05"):
+        cfg = load_config([*smoke_models["overrides"], models, caution])
+        specs = closed_loop.model_specs(cfg)
+        with tracking_uri(smoke_models["uri"]):
+            encoder, heads, _ = closed_loop.load_trained(cfg, specs)
+        jobs = flight_worker.make_jobs(list(cfg.eval.models), [[0.0, 0.0]], 1, 1, cfg.eval.seed)
+        threads = torch.get_num_threads()
+        try:
+            flown[caution] = {
+                r.job.model: r.flight
+                for r in closed_loop.run_jobs(as_dict(cfg), jobs, 1, encoder, heads, specs)
+            }
+        finally:
+            torch.set_num_threads(threads)
+    at_one = flown["policy.caution.floor=1.0"]
+    assert np.array_equal(at_one["BCE-UI5"].positions, at_one["BCE-UI5-cautious"].positions)
+    slowed = flown["policy.caution.quantile=0.05"]
+    first, plain = slowed["BCE-UI5-cautious"].commands[0], slowed["BCE-UI5"].commands[0]
+    ratios = first[list(SLOWED)] / plain[list(SLOWED)]
+    assert 0.5 <= ratios[0] < 1.0
+    np.testing.assert_allclose(ratios, ratios[0], rtol=1e-5)
+    assert first[2] == pytest.approx(plain[2], rel=1e-6)
+    assert not np.array_equal(slowed["BCE-UI5"].positions, slowed["BCE-UI5-cautious"].positions)
+
+
+def test_a_cautious_model_refuses_an_ensemble_trained_without_validation_frames(
+    smoke_models, monkeypatch
+):
+    cfg = load_config([*smoke_models["overrides"], "eval.models=[BCE-UI5-cautious]"])
+    real = closed_loop.load_policy_payload
+
+    def old_payload(*args, **kwargs):
+        run_id, payload = real(*args, **kwargs)
+        return run_id, {k: v for k, v in payload.items() if k != "validation_inputs"}
+
+    monkeypatch.setattr(closed_loop, "load_policy_payload", old_payload)
+    with tracking_uri(smoke_models["uri"]), pytest.raises(StageInputError, match="predates"):
+        closed_loop.load_trained(cfg, closed_loop.model_specs(cfg))
+
+
 @pytest.mark.parametrize(
     ("trained", "flown"),
     [({"bc_latent": "mean"}, "mean"), ({"bc_latent": "sample"}, "mc"), ({}, "mc")],

@@ -209,3 +209,31 @@ def test_nll_beta_outside_zero_to_one_is_a_one_line_error():
 
     with pytest.raises(ConfigError, match=r"policy.nll_beta must be in \[0, 1\]"):
         load_config(["scale=smoke", "policy.nll_beta=1.5"])
+
+
+def test_a_training_is_keyed_by_what_shapes_its_weights_not_by_how_it_flies():
+    """Flying another way (test-time keys of the policy group) reuses the same training;
+    anything that changes the weights names another one."""
+    from pipeline.config import load_config, to_python
+    from pipeline.models.policy_training import run_key
+
+    def key(*overrides: str) -> str:
+        cfg = load_config(["scale=smoke", *overrides])
+        return run_key("ensemble", to_python(cfg.policy), "vae", "data", {"commands": 1})
+
+    base = key()
+    for flying in (
+        "policy.action=mode",
+        "policy.propagation=unscented",
+        "policy.unscented.alpha=0.5",
+        "policy.caution.quantile=0.5",
+        "policy.kinds=[ensemble]",
+    ):
+        assert key(flying) == base, flying
+    for training in (
+        "policy.epochs=3",
+        "policy.seed=1",
+        "policy.nll_beta=0.5",
+        "policy.hidden=[8]",
+    ):
+        assert key(training) != base, training

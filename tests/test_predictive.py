@@ -186,3 +186,59 @@ def test_bc_flies_on_the_latent_it_trained_on(bc_latent):
         torch.testing.assert_close(second, on_mu)
     else:
         assert not torch.equal(first, second)
+
+
+def looped_disagreement(head: PolicyEnsemble, z: torch.Tensor) -> torch.Tensor:
+    """Per frame, the members' std around their mean, averaged over samples' variances and
+    then over command components, member by member as Algorithm 1 writes it."""
+    members = torch.stack([head(z[n], members=5)[0] for n in range(z.shape[0])])  # (N, M, B, K)
+    centre = members.mean(dim=1, keepdim=True)
+    return ((members - centre) ** 2).mean(dim=1).mean(dim=0).sqrt().mean(dim=-1)
+
+
+def test_caution_scales_the_ground_motion_by_the_disagreement_against_its_quantile():
+    """Calibrated on the posteriors of the frames it then flies, at the median: the reference
+    splits those frames in half; each frame's vx, vy and yaw rate are the uncautious policy's
+    times min(1, max(floor, q / e)), its climb rate untouched; a floor of 1 changes nothing."""
+    from pipeline.models.predictive import SLOWED, uncertainty_score
+
+    encoder, head, norm = untrained_parts(6)
+    pixels = torch.randint(0, 255, (64, 3, 64, 64), dtype=torch.uint8)
+    with torch.no_grad():
+        mu, logvar = encoder.encode(pixels.float() / 127.5 - 1.0)
+    plain = PredictivePolicy(encoder, head, 5, 5, norm, seed=2)
+    action, _, _, epistemic, _ = plain(pixels)
+    e = uncertainty_score(epistemic, norm)
+    for floor in (0.2, 1.0):
+        cautious = PredictivePolicy(
+            encoder, head, 5, 5, norm, seed=2, caution=(0.5, floor), calibration=(mu, logvar)
+        )
+        reference = cautious.caution_reference
+        cautious.reseed(2)
+        z = cautious.latent_samples(mu, logvar)
+        share_below = float((looped_disagreement(head, z) <= reference).float().mean())
+        assert share_below == pytest.approx(0.5, abs=1 / 64)
+        cautious.reseed(2)  # the flight draws what the uncautious one drew
+        slowed = cautious(pixels)[0]
+        scale = (reference / e).clamp(floor, 1.0)
+        for k in range(4):
+            expected = action[:, k] * scale if k in SLOWED else action[:, k]
+            torch.testing.assert_close(slowed[:, k], expected, rtol=1e-4, atol=1e-6)
+        if floor == 1.0:
+            torch.testing.assert_close(slowed, action)
+        else:
+            assert 0.3 < float((scale < 1).float().mean()) < 0.7  # about half slowed
+    assert SLOWED == (0, 1, 3)  # vx, vy, yaw rate; vz (2) keeps its prediction
+
+
+def test_caution_needs_an_ensemble_and_its_validation_frames():
+    from pipeline.models.policies import bc_mlp
+
+    encoder, head, norm = untrained_parts(7)
+    frames = (torch.zeros(4, 10), torch.zeros(4, 10))
+    with pytest.raises(ValueError, match="caution needs an ensemble"):
+        PredictivePolicy(encoder, head, 5, 5, norm, caution=(0.9, 0.5))
+    with pytest.raises(ValueError, match="caution needs an ensemble"):
+        PredictivePolicy(
+            encoder, bc_mlp(10, [8], 4), 1, 1, norm, caution=(0.9, 0.5), calibration=frames
+        )

@@ -29,3 +29,10 @@ unscented:               # sigma-point spread; alpha = 1e-3 is unstable in float
   alpha: 1.0
   beta: 2.0
   kappa: 0.0
+caution:                 # the cautious ensembles (BCE-UI5-cautious; beyond the paper) slow down
+                         # where their members disagree: vx, vy and the yaw rate (the path over
+                         # the ground, not its shape) times min(1, max(floor, q / e)), e the
+                         # frame's epistemic std score, q its `quantile` over the ensemble's
+                         # validation frames (the training tracks), set by train-ensemble
+  quantile: 0.9
+  floor: 0.5

@@ -53,6 +53,29 @@ def encode_dataset(
     return torch.cat(mus), torch.cat(logvars)
 
 
+# Keys of the policy group that do not change the trained weights: `kinds` (each kind is its own
+# run) and the test-time settings, so that flying another way reuses the same training.
+NOT_IN_RUN_KEY = ("kinds", "propagation", "action", "unscented", "caution")
+
+
+def run_key(kind: str, policy: dict, vae_run_id: str, data_hash: str, normalisation: dict) -> str:
+    """What identifies a training: its kind, the policy settings that shape the weights, the
+    encoder's run, the data's content and the command ranges."""
+    trained = {k: v for k, v in policy.items() if k not in NOT_IN_RUN_KEY}
+    return config_hash(
+        json.dumps(
+            {
+                "kind": kind,
+                "policy": trained,
+                "vae": vae_run_id,
+                "data": data_hash,
+                "normalisation": normalisation,
+            },
+            sort_keys=True,
+        )
+    )
+
+
 def train_policies(cfg: DictConfig, parent_run_id: str | None = None) -> dict[str, str]:
     """Train policy.kinds (the BC baseline, the ensemble) on the frozen encoder, each in its own
     MLflow run; returns {kind: run id}. A finished run with the same config, encoder and data
@@ -84,18 +107,7 @@ def train_policies(cfg: DictConfig, parent_run_id: str | None = None) -> dict[st
     train_idx, val_idx = episode_split(episodes, policy["val_fraction"], policy["seed"])
     run_ids = {}
     for kind in policy["kinds"]:
-        key = config_hash(
-            json.dumps(
-                {
-                    "kind": kind,
-                    "policy": {k: v for k, v in policy.items() if k != "kinds"},
-                    "vae": vae_run_id,
-                    "data": data_hash,
-                    "normalisation": to_python(cfg.normalisation),
-                },
-                sort_keys=True,
-            )
-        )
+        key = run_key(kind, policy, vae_run_id, data_hash, to_python(cfg.normalisation))
         done = (
             None
             if cfg.force
@@ -193,6 +205,8 @@ def train_policy(
             "commands_range": {"low": norm.low.tolist(), "high": norm.high.tolist()},
             "state_dict": best.net.state_dict(),
         }
+        if kind == "ensemble":  # what a cautious model calibrates its disagreement on
+            payload["validation_inputs"] = {"mu": mu[val_idx], "logvar": logvar[val_idx]}
         save_weights(payload, POLICY_WEIGHTS[kind])
         if inputs_tag(policy["inputs"]) == "latent":
             registry.log_and_register(

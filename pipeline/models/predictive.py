@@ -8,7 +8,9 @@ Propagation of q(z|x) (`policy.propagation`): `mc`, the paper's N random samples
 the 2d+1 sigma points of the unscented transform (deterministic); `mean`, z = mu only.
 Action rule (`policy.action`): `mean`, the mixture mean (the paper); `mode`, the densest mode
 of the mixture per command component, so that a bimodal prediction does not average into a
-command between two good ones.
+command between two good ones. A cautious model (beyond the paper, `policy.caution`) then
+slows its horizontal motion where the members disagree more than they do on the training
+tracks, so that a climb the policy underestimates gets more time.
 """
 
 from __future__ import annotations
@@ -34,10 +36,14 @@ from pipeline.models.mixture import (
     sigma_points,
 )
 from pipeline.models.policies import PolicyEnsemble
+from pipeline.sim.geometry import COMMAND_FIELDS
 
 STD_KEYS = ("pred_std_total", "pred_std_aleatoric", "pred_std_epistemic", "pred_std_input")
 PROPAGATIONS = values(Propagation)
 ACTIONS = values(Action)
+# What caution slows: the motion over the ground (forward, sideways and the turn rate together,
+# so the path keeps its curvature); the climb rate stays as predicted.
+SLOWED = tuple(COMMAND_FIELDS.index(f) for f in ("vx", "vy", "yaw_rate"))
 
 
 LATENT = ("latent",)
@@ -53,6 +59,7 @@ class ModelSpec:
     samples: int
     members: int
     inputs: tuple[str, ...] = LATENT  # policy.inputs of the trained head (pipeline.models.inputs)
+    cautious: bool = False  # slows down where its members disagree (policy.caution)
 
 
 def paper_models(members: int) -> dict[str, ModelSpec]:
@@ -83,24 +90,49 @@ def attitude_models(members: int) -> dict[str, ModelSpec]:
     }
 
 
+def caution_models(members: int) -> dict[str, ModelSpec]:
+    """Algorithm 1 that uses its uncertainty: BCE-UI5 slowed where its members disagree (beyond
+    the paper, which flies the mixture mean whatever the spread)."""
+    name = "BCE-UI5-cautious"
+    return {name: ModelSpec(name, "ensemble", 5, members, cautious=True)}
+
+
 def study_kinds() -> dict[str, set[str]]:
     """The models whose flights mark each kind of study (`make study`: the paper's ensembles;
-    `make attitude`; `make ladder`): a study that flew any of them is of that kind, and one
-    study can be several."""
+    `make attitude`; `make ladder`; `make cautious`): a study that flew any of them is of that
+    kind, and one study can be several."""
     return {
         "ranking": {m.name for m in paper_models(1).values() if m.head == "ensemble"},
         "attitude": {m.name for m in attitude_models(1).values() if m.head == "ensemble"},
         "ladder": set(ladder_models(1)),
+        "caution": set(caution_models(1)),
     }
 
 
 def named_models(members: int) -> dict[str, ModelSpec]:
     """Every learned model eval.models may name, except the generic BCE."""
-    return {**paper_models(members), **ladder_models(members), **attitude_models(members)}
+    return {
+        **paper_models(members),
+        **ladder_models(members),
+        **attitude_models(members),
+        **caution_models(members),
+    }
+
+
+def disagreement(epistemic: torch.Tensor) -> torch.Tensor:
+    """(..., K) epistemic variance in normalised units -> the frame's disagreement score: the
+    members' std averaged over command components (`uncertainty_score` of the epistemic std,
+    from the variance in normalised units)."""
+    return epistemic.clamp_min(0).sqrt().mean(dim=-1)
 
 
 class PredictivePolicy(nn.Module):
-    """pixels (B, 3, H, W) uint8 -> command (B, 4) in physical units, and predictive stds."""
+    """pixels (B, 3, H, W) uint8 -> command (B, 4) in physical units, and predictive stds.
+
+    `caution` (quantile, floor) with `calibration`, the (mu, logvar) of the ensemble's
+    validation frames: the horizontal command is scaled by min(1, max(floor, q / e)), e the
+    frame's disagreement, q its quantile over those frames under this model's own N and M.
+    """
 
     def __init__(
         self,
@@ -115,6 +147,8 @@ class PredictivePolicy(nn.Module):
         unscented: tuple[float, float, float] = (1.0, 2.0, 0.0),
         inputs: tuple[str, ...] = LATENT,
         gate_ranges: RangeNormaliser | None = None,
+        caution: tuple[float, float] | None = None,
+        calibration: tuple[torch.Tensor, torch.Tensor] | None = None,
     ):
         super().__init__()
         if samples < 1:
@@ -134,7 +168,32 @@ class PredictivePolicy(nn.Module):
         self.inputs, self.gate_ranges = validate_inputs(inputs), gate_ranges
         if self.inputs != LATENT and gate_ranges is None:
             raise ValueError("policies on more than the latent need the gate_pose ranges")
+        self.caution_reference: float | None = None
+        self.caution_floor = 1.0
+        if caution is not None:
+            if not isinstance(head, PolicyEnsemble) or calibration is None:
+                raise ValueError("caution needs an ensemble and its validation frames")
+            quantile, self.caution_floor = caution
+            self.reseed(seed)
+            self.caution_reference = self.disagreement_quantile(*calibration, quantile)
         self.reseed(seed)
+
+    @torch.no_grad()
+    def disagreement_quantile(self, mu: torch.Tensor, logvar: torch.Tensor, q: float) -> float:
+        """The q-quantile of the disagreement over frames given as q(z|x), propagated as in
+        flight (the same N points, the same M members)."""
+        mean, var, wm, wc = self.components_at(mu, logvar)
+        return float(torch.quantile(disagreement(mixture_moments(mean, var, wm, wc).epistemic), q))
+
+    def caution_scale(self, epistemic: torch.Tensor) -> torch.Tensor:
+        """(B, K) factors on the physical command: min(1, max(floor, q / e)) on SLOWED, 1 on
+        the climb rate; all ones for a model without caution."""
+        scale = torch.ones_like(epistemic)
+        if self.caution_reference is not None:
+            ratio = self.caution_reference / disagreement(epistemic).clamp_min(1e-12)
+            slow = ratio.clamp(self.caution_floor, 1.0).unsqueeze(-1)
+            scale[..., list(SLOWED)] = slow
+        return scale
 
     def reseed(self, seed: int | Sequence[int]) -> None:
         """One seed: one stream for every batch. Several: one stream per batch row (the
@@ -169,6 +228,10 @@ class PredictivePolicy(nn.Module):
 
     def components(self, pixels: torch.Tensor, gate_pose=None, state=None):
         """Component means and variances (N, M, B, K), normalised units, and point weights."""
+        return self.components_at(*self.posterior(pixels, gate_pose, state))
+
+    def posterior(self, pixels: torch.Tensor, gate_pose=None, state=None):
+        """(mu, logvar) of the head's input: q(z|x), beside the exact extra inputs if any."""
         mu = logvar = None
         if "latent" in self.inputs:
             x = images_to_tensor(pixels.movedim(-3, -1) if pixels.dtype == torch.uint8 else pixels)
@@ -179,6 +242,10 @@ class PredictivePolicy(nn.Module):
                 self.inputs, mu, logvar, gate_pose, state, self.gate_ranges, self.commands
             )
         assert mu is not None and logvar is not None
+        return mu, logvar
+
+    def components_at(self, mu: torch.Tensor, logvar: torch.Tensor):
+        """`components` from the head's input distribution (B, d)."""
         z, wm, wc = self.latent_points(mu, logvar)
         n, b, d = z.shape
         if isinstance(self.head, PolicyEnsemble):
@@ -216,7 +283,7 @@ class PredictivePolicy(nn.Module):
     @torch.no_grad()
     def forward(self, pixels: torch.Tensor, gate_pose=None, vehicle_state=None):
         command, out = self.choose(pixels, gate_pose, vehicle_state)
-        action = self.commands.denormalise(command)
+        action = self.commands.denormalise(command) * self.caution_scale(out.epistemic)
         scale = self.commands.scale()
         parts = (out.variance, out.aleatoric, out.epistemic, out.input)
         return (action, *(v.clamp_min(0).sqrt() * scale for v in parts))
@@ -237,11 +304,13 @@ def policy_for(
     test_time: Mapping[str, Any],
     propagation: str | None = None,
     gate_ranges: RangeNormaliser | None = None,
+    validation: Mapping[str, torch.Tensor] | None = None,
 ) -> PredictivePolicy:
     """The policy of a named model under the test-time settings (`policy` in conf/).
 
     `propagation` overrides policy.propagation; the BC baseline takes z from one sample, or
-    z = mu with `policy.bc_latent=mean` (as it trained), and acts on its output.
+    z = mu with `policy.bc_latent=mean` (as it trained), and acts on its output. A cautious
+    model needs `validation`, its ensemble payload's validation inputs (train-ensemble).
     """
     ensemble = spec.head == "ensemble"
     # Registered policies logged before policy.bc_latent existed fly their BC on one sample.
@@ -257,6 +326,12 @@ def policy_for(
         unscented=tuple(test_time["unscented"][k] for k in ("alpha", "beta", "kappa")),
         inputs=spec.inputs,
         gate_ranges=gate_ranges,
+        caution=(
+            (test_time["caution"]["quantile"], test_time["caution"]["floor"])
+            if spec.cautious
+            else None
+        ),
+        calibration=None if validation is None else (validation["mu"], validation["logvar"]),
     )
 
 
