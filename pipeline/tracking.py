@@ -20,7 +20,7 @@ import socket
 import subprocess
 import sys
 import warnings
-from collections.abc import Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -345,16 +345,18 @@ def flown_models(run: Run) -> set[str]:
 
 
 def latest_by_kind(
-    cfg: DictConfig, stage: str, kinds: Mapping[str, set[str]]
+    cfg: DictConfig,
+    stage: str,
+    kinds: Sequence[str],
+    kinds_of: Callable[[set[str]], set[str]],
 ) -> dict[str, Run | None]:
-    """The newest top-level run of `stage` of each kind, a kind being marked by the models it
-    flew (`kinds`, e.g. `predictive.study_kinds()`): a later study of one kind does not hide
-    the latest of another."""
+    """The newest top-level run of `stage` of each kind, a run's kinds following from the
+    models it flew (`kinds_of`, e.g. `predictive.study_kinds`): a later study of one kind does
+    not hide the latest of another."""
     latest: dict[str, Run | None] = dict.fromkeys(kinds)
     for run in top_level_runs(cfg, stage, limit=1000):
-        models = flown_models(run)
-        for kind, marks in kinds.items():
-            if latest[kind] is None and models & marks:
+        for kind in kinds_of(flown_models(run)) & set(kinds):
+            if latest[kind] is None:
                 latest[kind] = run
     return latest
 

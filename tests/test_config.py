@@ -132,6 +132,19 @@ def test_the_attitude_study_is_make_study_with_the_paper_models_on_attitude():
     ]
 
 
+def test_the_cautious_study_is_make_study_on_the_harder_tracks_with_its_references():
+    """`make cautious` (study=cautious): the study's settings but the harder-track studies'
+    track seeds and levels (so its flights pair with theirs), BC, BCE-UI5 and the cautious
+    model, each comparison between models it flies."""
+    plain, cautious = to_python(load_config()), to_python(load_config(["study=cautious"]))
+    assert {**cautious["study"], "seed": plain["study"]["seed"]} == plain["study"]
+    assert cautious["study"]["seed"] == 4000
+    assert cautious["eval"]["levels"] == [[2.0, 3.0], [2.5, 3.5]]
+    assert cautious["eval"]["models"] == ["expert", "BC", "BCE-UI5", "BCE-UI5-cautious"]
+    assert all(set(p) <= set(cautious["eval"]["models"]) for p in cautious["eval"]["comparisons"])
+    assert cautious["policy"] == plain["policy"]
+
+
 def test_int_may_stand_for_float():
     assert load_config(["track.radius_noise=1"]).track.radius_noise == 1
 

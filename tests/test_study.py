@@ -166,23 +166,24 @@ def test_report_shows_the_latest_ranking_and_ladder_studies(smoke_study, tmp_pat
     from pipeline.stages import eval as evaluate
     from pipeline.stages import figures, report
 
-    def sections(page: str) -> tuple[str, str, str]:
-        """(Table 1, Table 1 on attitude, ladder) sections of the report."""
-        starts = [page.index(f"Study: {name}") for name in ("Table 1 with", "Table 1 on", "the ")]
+    def sections(page: str) -> tuple[str, ...]:
+        """(Table 1, Table 1 on attitude, ladder, cautious ensemble) sections of the report."""
+        names = ("Table 1 with", "Table 1 on", "the ", "BCE-UI5 slowed")
+        starts = [page.index(f"Study: {name}") for name in names]
         ends = [*starts[1:], page.index("<h2", starts[-1] + 1)]
-        ranking, attitude, ladder = (page[a:b] for a, b in zip(starts, ends, strict=True))
-        return ranking, attitude, ladder
+        return tuple(page[a:b] for a, b in zip(starts, ends, strict=True))
 
     out = tmp_path / "report.html"
     overrides = [*smoke_study["overrides"], f"report.path={out}"]
     with tracking_uri(smoke_study["uri"]):  # the report needs an eval run: the cheapest one
         evaluate.main([*smoke_study["overrides"], "eval.models=[expert]", "eval.levels=[[0,0]]"])
         report.main(overrides)
-        ranking, attitude, ladder = sections(out.read_text())
+        ranking, attitude, ladder, cautious = sections(out.read_text())
         assert smoke_study["result"].run_id in ranking
         assert "<td>BC-pose-vel</td>" in ranking and "<td>BCE-UI1 - BC</td>" in ranking
         assert "flew in the study of Table 1 above" in ladder
         assert "make attitude" in attitude  # no study flew the ensembles on attitude yet
+        assert "make cautious" in cautious
 
         later = study.main(
             [
@@ -204,7 +205,7 @@ def test_report_shows_the_latest_ranking_and_ladder_studies(smoke_study, tmp_pat
     assert len(pictures) == 3
     # each of the three from the ranking study: none missing, none from the later ladder
     assert [run and run.info.run_id for run in pictures] == [smoke_study["result"].run_id] * 3
-    ranking, attitude, ladder = sections(out.read_text())
+    ranking, attitude, ladder, _ = sections(out.read_text())
     assert smoke_study["result"].run_id in ranking and later.run_id not in ranking
     assert later.run_id in ladder
     for model in ("BC-pose", "BC-pose-vel", "BC-vel", "BC-pose-att", "BC-att"):

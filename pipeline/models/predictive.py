@@ -97,16 +97,22 @@ def caution_models(members: int) -> dict[str, ModelSpec]:
     return {name: ModelSpec(name, "ensemble", 5, members, cautious=True)}
 
 
-def study_kinds() -> dict[str, set[str]]:
-    """The models whose flights mark each kind of study (`make study`: the paper's ensembles;
-    `make attitude`; `make ladder`; `make cautious`): a study that flew any of them is of that
-    kind, and one study can be several."""
-    return {
+STUDY_KINDS = ("ranking", "attitude", "ladder", "caution")
+
+
+def study_kinds(models: set[str]) -> set[str]:
+    """The kinds of a study that flew `models` (`make study`: the paper's ensembles; `make
+    attitude`; `make ladder`; `make cautious`): a study that flew any model marking a kind is
+    of that kind, and one study can be several, except that a study of the cautious model is of
+    that kind alone: it flies BCE-UI5 as its reference, not as Table 1."""
+    marks = {
         "ranking": {m.name for m in paper_models(1).values() if m.head == "ensemble"},
         "attitude": {m.name for m in attitude_models(1).values() if m.head == "ensemble"},
         "ladder": set(ladder_models(1)),
         "caution": set(caution_models(1)),
     }
+    kinds = {kind for kind in STUDY_KINDS if models & marks[kind]}
+    return {"caution"} if "caution" in kinds else kinds
 
 
 def named_models(members: int) -> dict[str, ModelSpec]:

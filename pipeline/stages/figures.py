@@ -19,7 +19,7 @@ from omegaconf import DictConfig
 from pipeline import cli, tracking
 from pipeline.config import ensure_writable_dir, load_config, project_path
 from pipeline.errors import StageInputError
-from pipeline.models.predictive import study_kinds
+from pipeline.models.predictive import STUDY_KINDS, study_kinds
 
 # (file in report.figures, where to take it from (first found), artifact path, make target).
 # A source is a stage, or `study:<kind>` for the latest study of a kind (predictive.study_kinds):
@@ -38,7 +38,7 @@ def candidates(cfg: DictConfig, source: str) -> list[Run]:
     """The runs a figure may come from, newest first."""
     stage, _, kind = source.partition(":")
     if kind:
-        latest = tracking.latest_by_kind(cfg, stage, study_kinds())[kind]
+        latest = tracking.latest_by_kind(cfg, stage, STUDY_KINDS, study_kinds)[kind]
         return [] if latest is None else [latest]
     return tracking.top_level_runs(cfg, stage)
 

@@ -4,7 +4,7 @@ At the top, the written account of why the policies failed and what fixed it
 (`report.account`, a Markdown file). Everything else comes from the store (no
 recomputation): the latest top-level eval run (Table 1
 beside the paper's, trajectories, uncertainty along the flights), the latest study of the
-paper's models and the latest of the oracle ladder, the latest sweep per swept
+paper's models, of the oracle ladder and of the cautious ensemble, the latest sweep per swept
 key (samples, members, propagation, action rule, ...), the latest uncertainty run
 (calibration and OoD figures), the training runs' final metrics and the latest benchmark
 table. Figures are embedded as base64 PNG, so the file can be mailed or archived alone.
@@ -29,7 +29,7 @@ from omegaconf import DictConfig
 from pipeline import cli, tables, tracking
 from pipeline.config import ensure_writable_dir, load_config, project_path
 from pipeline.errors import StageInputError
-from pipeline.models.predictive import study_kinds
+from pipeline.models.predictive import STUDY_KINDS, study_kinds
 
 STYLE = """
 body { font-family: system-ui, sans-serif; max-width: 1100px; margin: 2em auto; color: #222; }
@@ -223,13 +223,18 @@ def study_tables(page: Page, run: Run, what: str) -> None:
 
 def section_study(page: Page, cfg: DictConfig) -> None:
     """The latest `make study` of the paper's models (Table 1 over seeds and tracks, paired
-    differences), the latest of the same models on camera + attitude, and the latest study of
-    the oracle ladder (where gates are lost)."""
-    latest = tracking.latest_by_kind(cfg, "study", study_kinds())
+    differences), the latest of the same models on camera + attitude, the latest study of
+    the oracle ladder (where gates are lost) and the latest of the cautious ensemble."""
+    latest = tracking.latest_by_kind(cfg, "study", STUDY_KINDS, study_kinds)
     sections = {
         "ranking": ("Study: Table 1 with several trainings and many tracks", "Table 1", "study"),
         "attitude": ("Study: Table 1 on camera + attitude", "Table 1 on attitude", "attitude"),
         "ladder": ("Study: the oracle ladder (where gates are lost)", "The ladder", "ladder"),
+        "caution": (
+            "Study: BCE-UI5 slowed where its members disagree (beyond the paper)",
+            "The cautious ensemble",
+            "cautious",
+        ),
     }
     shown: dict[str, str] = {}
     for kind, (heading, what, target) in sections.items():
