@@ -293,11 +293,15 @@ class Unscented:
 class Caution:
     quantile: float = MISSING
     floor: float = MISSING
+    matched_speed: float = MISSING
 
     def __post_init__(self) -> None:
         fraction(self.quantile, "policy.caution.quantile")
-        if not 0.0 < self.floor <= 1.0:
-            raise ConfigError(f"policy.caution.floor must be in (0, 1], got {self.floor}")
+        for key in ("floor", "matched_speed"):
+            if not 0.0 < getattr(self, key) <= 1.0:
+                raise ConfigError(
+                    f"policy.caution.{key} must be in (0, 1], got {getattr(self, key)}"
+                )
 
 
 @dataclass

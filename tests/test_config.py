@@ -140,7 +140,13 @@ def test_the_cautious_study_is_make_study_on_the_harder_tracks_with_its_referenc
     assert {**cautious["study"], "seed": plain["study"]["seed"]} == plain["study"]
     assert cautious["study"]["seed"] == 4000
     assert cautious["eval"]["levels"] == [[2.0, 3.0], [2.5, 3.5]]
-    assert cautious["eval"]["models"] == ["expert", "BC", "BCE-UI5", "BCE-UI5-cautious"]
+    assert cautious["eval"]["models"] == [
+        "expert",
+        "BC",
+        "BCE-UI5",
+        "BCE-UI5-cautious",
+        "BCE-UI5-slow",
+    ]
     assert all(set(p) <= set(cautious["eval"]["models"]) for p in cautious["eval"]["comparisons"])
     assert cautious["policy"] == plain["policy"]
 

@@ -231,6 +231,17 @@ def test_caution_scales_the_ground_motion_by_the_disagreement_against_its_quanti
     assert SLOWED == (0, 1, 3)  # vx, vy, yaw rate; vz (2) keeps its prediction
 
 
+def test_the_slow_control_scales_the_ground_motion_by_a_constant():
+    from pipeline.models.predictive import SLOWED
+
+    encoder, head, norm = untrained_parts(8)
+    pixels = torch.randint(0, 255, (6, 3, 64, 64), dtype=torch.uint8)
+    plain = PredictivePolicy(encoder, head, 5, 5, norm, seed=3)(pixels)[0]
+    slow = PredictivePolicy(encoder, head, 5, 5, norm, seed=3, ground_speed=0.8)(pixels)[0]
+    factors = torch.tensor([0.8 if k in SLOWED else 1.0 for k in range(4)])
+    torch.testing.assert_close(slow, plain * factors)
+
+
 def test_caution_needs_an_ensemble_and_its_validation_frames():
     from pipeline.models.policies import bc_mlp
 

@@ -36,3 +36,6 @@ caution:                 # the cautious ensembles (BCE-UI5-cautious; beyond the 
                          # validation frames (the training tracks), set by train-ensemble
   quantile: 0.9
   floor: 0.5
+  matched_speed: 0.95    # BCE-UI5-slow, its control: that constant factor everywhere instead,
+                         # the cautious model's mean speed (its laps took 1.052x BCE-UI5's on
+                         # the flights both finished in study 5fcf6940: 1 / 1.052 = 0.95)

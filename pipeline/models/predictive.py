@@ -60,6 +60,7 @@ class ModelSpec:
     members: int
     inputs: tuple[str, ...] = LATENT  # policy.inputs of the trained head (pipeline.models.inputs)
     cautious: bool = False  # slows down where its members disagree (policy.caution)
+    slow: bool = False  # slower everywhere by a constant (policy.caution.matched_speed)
 
 
 def paper_models(members: int) -> dict[str, ModelSpec]:
@@ -92,9 +93,13 @@ def attitude_models(members: int) -> dict[str, ModelSpec]:
 
 def caution_models(members: int) -> dict[str, ModelSpec]:
     """Algorithm 1 that uses its uncertainty: BCE-UI5 slowed where its members disagree (beyond
-    the paper, which flies the mixture mean whatever the spread)."""
-    name = "BCE-UI5-cautious"
-    return {name: ModelSpec(name, "ensemble", 5, members, cautious=True)}
+    the paper, which flies the mixture mean whatever the spread), and its control, BCE-UI5
+    slowed by a constant to the same mean speed: what the uncertainty adds to flying slower."""
+    return {
+        "BCE-UI5-cautious": ModelSpec("BCE-UI5-cautious", "ensemble", 5, members, cautious=True),
+        # its control: as slow on average, but everywhere alike
+        "BCE-UI5-slow": ModelSpec("BCE-UI5-slow", "ensemble", 5, members, slow=True),
+    }
 
 
 STUDY_KINDS = ("ranking", "attitude", "ladder", "caution")
@@ -155,6 +160,7 @@ class PredictivePolicy(nn.Module):
         gate_ranges: RangeNormaliser | None = None,
         caution: tuple[float, float] | None = None,
         calibration: tuple[torch.Tensor, torch.Tensor] | None = None,
+        ground_speed: float = 1.0,
     ):
         super().__init__()
         if samples < 1:
@@ -175,7 +181,7 @@ class PredictivePolicy(nn.Module):
         if self.inputs != LATENT and gate_ranges is None:
             raise ValueError("policies on more than the latent need the gate_pose ranges")
         self.caution_reference: float | None = None
-        self.caution_floor = 1.0
+        self.caution_floor, self.ground_speed = 1.0, ground_speed
         if caution is not None:
             if not isinstance(head, PolicyEnsemble) or calibration is None:
                 raise ValueError("caution needs an ensemble and its validation frames")
@@ -192,13 +198,14 @@ class PredictivePolicy(nn.Module):
         return float(torch.quantile(disagreement(mixture_moments(mean, var, wm, wc).epistemic), q))
 
     def caution_scale(self, epistemic: torch.Tensor) -> torch.Tensor:
-        """(B, K) factors on the physical command: min(1, max(floor, q / e)) on SLOWED, 1 on
-        the climb rate; all ones for a model without caution."""
+        """(B, K) factors on the physical command: min(1, max(floor, q / e)) times the constant
+        ground_speed on SLOWED, 1 on the climb rate; all ones for the paper's models."""
         scale = torch.ones_like(epistemic)
+        slow = torch.full_like(epistemic[..., :1], self.ground_speed)
         if self.caution_reference is not None:
             ratio = self.caution_reference / disagreement(epistemic).clamp_min(1e-12)
-            slow = ratio.clamp(self.caution_floor, 1.0).unsqueeze(-1)
-            scale[..., list(SLOWED)] = slow
+            slow = slow * ratio.clamp(self.caution_floor, 1.0).unsqueeze(-1)
+        scale[..., list(SLOWED)] = slow
         return scale
 
     def reseed(self, seed: int | Sequence[int]) -> None:
@@ -338,6 +345,7 @@ def policy_for(
             else None
         ),
         calibration=None if validation is None else (validation["mu"], validation["logvar"]),
+        ground_speed=test_time["caution"]["matched_speed"] if spec.slow else 1.0,
     )
 
 
