@@ -21,11 +21,75 @@ HARDER_TRACK_RUNS = ("b7b6b793", "4486650b", "80469ebc", "fa5c217e")  # CM-VAEs,
 RUNS = sorted((Path(__file__).parents[1] / "docs" / "study-runs").glob("*/flights.csv"))
 
 
+CAUTION_RUNS = ("5fcf6940", "0072ada1")  # make cautious on fa5c217e's trainings; its control
+
+
 def test_the_study_runs_cited_are_kept_whole():
-    cited = {"16cf23fa", "1f29474f", *HARDER_TRACK_RUNS}  # the third seed's two studies
+    """Every kept run has its tables; comparisons.csv wherever the study flew two models (the
+    control's run flew one)."""
+    cited = {"16cf23fa", "1f29474f", *HARDER_TRACK_RUNS, *CAUTION_RUNS}
     assert cited <= {p.parent.name for p in RUNS}
     for flights in RUNS:
-        assert all((flights.parent / f).is_file() for f in ("table1.csv", "comparisons.csv"))
+        assert (flights.parent / "table1.csv").is_file()
+        models = {row["model"] for row in csv.DictReader(flights.open())}
+        assert (flights.parent / "comparisons.csv").is_file() == (len(models) > 1)
+
+
+def test_the_cautious_study_flew_fa5c217e_s_flights_again_to_the_digit():
+    """Study 5fcf6940 retrained fa5c217e's policies (new run keys, the same weights) and flew
+    the expert, BC and BCE-UI5 on the same tracks and seeds: every one of those 280 flights is
+    fa5c217e's, column by column, so the cautious model and its control pair with them."""
+
+    def rows(run: str) -> dict[tuple[str, ...], dict]:
+        path = RUNS[0].parents[1] / run / "flights.csv"
+        keys = ("model", "seed", "level", "track", "trial")
+        return {tuple(r[k] for k in keys): r for r in csv.DictReader(path.open())}
+
+    again, before = rows("5fcf6940"), rows("fa5c217e")
+    flown_again = {k: r for k, r in again.items() if k[0] in {"expert", "BC", "BCE-UI5"}}
+    assert len(flown_again) == 280
+    for key, row in flown_again.items():
+        assert {c: v for c, v in row.items() if c != "node"} == {
+            c: v for c, v in before[key].items() if c != "node"
+        }, key
+
+
+@pytest.mark.parametrize(
+    "a, model_a, b, model_b, lines",
+    [
+        (
+            "5fcf6940",
+            "BCE-UI5-cautious",
+            "0072ada1",
+            "BCE-UI5-slow",
+            (
+                "(2,3): 30.63 - 27.80 = +2.83 [-0.67, +7.20], p 0.0230 (60 cells)",
+                "(2.5,3.5): 23.38 - 23.55 = -0.17 [-3.30, +2.80], p 0.8728 (60 cells)",
+            ),
+        ),
+        (
+            "0072ada1",
+            "BCE-UI5-slow",
+            "5fcf6940",
+            "BCE-UI5",
+            (
+                "(2,3): 27.80 - 27.62 = +0.18 [-0.43, +1.10], p 0.7398 (60 cells)",
+                "(2.5,3.5): 23.55 - 22.38 = +1.17 [-0.80, +4.24], p 0.1122 (60 cells)",
+            ),
+        ),
+    ],
+    ids=["cautious-slow", "slow-ensemble"],
+)
+def test_the_cautious_figures_cited_follow_from_the_kept_flights(
+    a, model_a, b, model_b, lines, capsys
+):
+    """docs/studies.md's paired differences across the cautious study and its control."""
+    script = analysis_script("paired_studies")
+    path = RUNS[0].parents[1]
+    script.main(str(path / a / "flights.csv"), model_a, str(path / b / "flights.csv"), model_b)
+    printed = capsys.readouterr().out
+    for line in lines:
+        assert line in printed
 
 
 @pytest.mark.parametrize("flights", RUNS, ids=[p.parent.name for p in RUNS])
@@ -40,7 +104,8 @@ def test_kept_tables_follow_from_the_kept_flights(flights):
             interval = stats.bootstrap_interval(cells)
             kept = [float(row[f"gates_{k} {level}"]) for k in ("mean", "ci_low", "ci_high")]
             assert kept == pytest.approx([interval.mean, interval.low, interval.high], abs=1e-4)
-    for row in csv.DictReader((flights.parent / "comparisons.csv").open()):
+    comparisons = flights.parent / "comparisons.csv"
+    for row in csv.DictReader(comparisons.open()) if comparisons.is_file() else []:
         a, b = row["comparison"].split(" - ")
         cells_a, cells_b = script.paired_cells(
             script.flights(str(flights), a), script.flights(str(flights), b), row["level"]
