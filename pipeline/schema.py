@@ -298,10 +298,9 @@ class Caution:
     def __post_init__(self) -> None:
         fraction(self.quantile, "policy.caution.quantile")
         for key in ("floor", "matched_speed"):
-            if not 0.0 < getattr(self, key) <= 1.0:
-                raise ConfigError(
-                    f"policy.caution.{key} must be in (0, 1], got {getattr(self, key)}"
-                )
+            value = getattr(self, key)
+            if not 0.0 < value <= 1.0:
+                raise ConfigError(f"policy.caution.{key} must be in (0, 1], got {value}")
 
 
 @dataclass

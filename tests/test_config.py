@@ -59,6 +59,9 @@ def test_scales_compose():
         ("study.tracks=1", "study.tracks must be at least 2"),
         ("study.seeds=[0,0]", "study.seeds names a value twice"),
         ("vae.val_fraction=1.5", r"vae.val_fraction must be in \(0, 1\)"),
+        ("policy.caution.quantile=1", r"policy.caution.quantile must be in \(0, 1\)"),
+        ("policy.caution.floor=0", r"policy.caution.floor must be in \(0, 1\]"),
+        ("policy.caution.matched_speed=1.2", r"policy.caution.matched_speed must be in \(0, 1\]"),
     ],
 )
 def test_bad_overrides(override, match):

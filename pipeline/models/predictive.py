@@ -143,6 +143,7 @@ class PredictivePolicy(nn.Module):
     `caution` (quantile, floor) with `calibration`, the (mu, logvar) of the ensemble's
     validation frames: the horizontal command is scaled by min(1, max(floor, q / e)), e the
     frame's disagreement, q its quantile over those frames under this model's own N and M.
+    `ground_speed` scales the same components by a constant (the cautious model's control).
     """
 
     def __init__(
@@ -199,7 +200,7 @@ class PredictivePolicy(nn.Module):
 
     def caution_scale(self, epistemic: torch.Tensor) -> torch.Tensor:
         """(B, K) factors on the physical command: min(1, max(floor, q / e)) times the constant
-        ground_speed on SLOWED, 1 on the climb rate; all ones for the paper's models."""
+        ground_speed on SLOWED, 1 on the climb rate."""
         scale = torch.ones_like(epistemic)
         slow = torch.full_like(epistemic[..., :1], self.ground_speed)
         if self.caution_reference is not None:
@@ -296,7 +297,9 @@ class PredictivePolicy(nn.Module):
     @torch.no_grad()
     def forward(self, pixels: torch.Tensor, gate_pose=None, vehicle_state=None):
         command, out = self.choose(pixels, gate_pose, vehicle_state)
-        action = self.commands.denormalise(command) * self.caution_scale(out.epistemic)
+        action = self.commands.denormalise(command)
+        if self.caution_reference is not None or self.ground_speed != 1.0:
+            action = action * self.caution_scale(out.epistemic)
         scale = self.commands.scale()
         parts = (out.variance, out.aleatoric, out.epistemic, out.input)
         return (action, *(v.clamp_min(0).sqrt() * scale for v in parts))
