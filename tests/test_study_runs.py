@@ -21,7 +21,8 @@ HARDER_TRACK_RUNS = ("b7b6b793", "4486650b", "80469ebc", "fa5c217e")  # CM-VAEs,
 RUNS = sorted((Path(__file__).parents[1] / "docs" / "study-runs").glob("*/flights.csv"))
 
 
-CAUTION_RUNS = ("5fcf6940", "0072ada1")  # make cautious on fa5c217e's trainings; its control
+# make cautious on fa5c217e's trainings, its control, and the three on new tracks
+CAUTION_RUNS = ("5fcf6940", "0072ada1", "e0ddd942")
 
 
 def test_the_study_runs_cited_are_kept_whole():
