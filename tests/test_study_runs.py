@@ -93,6 +93,21 @@ def test_the_cautious_figures_cited_follow_from_the_kept_flights(
         assert line in printed
 
 
+def test_a_control_flown_in_its_own_run_joins_the_study_it_pairs_with(capsys):
+    """`A+B` reads two runs as one: within the joined run, the cautious model against its
+    control is the cross-run figure above; a model flown in both runs is refused."""
+    script = analysis_script("paired_studies")
+    kept = RUNS[0].parents[1]
+    joined = f"{kept / '5fcf6940' / 'flights.csv'}+{kept / '0072ada1' / 'flights.csv'}"
+    script.pooled("BCE-UI5-cautious", "BCE-UI5-slow", [joined])
+    assert (
+        "(2,3) 5fcf6940+0072ada1: 30.63 - 27.80 = +2.83 [-0.67, +7.20], p 0.0230 (60 cells)"
+        in capsys.readouterr().out
+    )
+    with pytest.raises(SystemExit, match=r"\['BC', 'BCE-UI5', 'expert'\] flown in more than one"):
+        script.read_rows(f"{kept / '5fcf6940' / 'flights.csv'}+{kept / 'fa5c217e' / 'flights.csv'}")
+
+
 @pytest.mark.parametrize("flights", RUNS, ids=[p.parent.name for p in RUNS])
 def test_kept_tables_follow_from_the_kept_flights(flights):
     script = analysis_script("paired_studies")

@@ -19,6 +19,8 @@ Two uses:
   spread between CM-VAE trainings widens it; p is the sign-flip test over every cell, then
   over whole policy trainings (each training's mean over the tracks), which does not take a
   training's cells as independent.
+A RUN may be several joined by `+` (`5fcf6940+0072ada1`: a study and its control, flown in a
+run of its own on the same tracks), read as one.
 
 Usage: .venv/bin/python docs/analysis/paired_studies.py RUN_A MODEL_A RUN_B MODEL_B
        .venv/bin/python docs/analysis/paired_studies.py --pool MODEL_A MODEL_B RUN [RUN ...]
@@ -27,7 +29,7 @@ Usage: .venv/bin/python docs/analysis/paired_studies.py RUN_A MODEL_A RUN_B MODE
 import csv
 import sys
 import tempfile
-from collections import defaultdict
+from collections import Counter, defaultdict
 from pathlib import Path
 
 import mlflow
@@ -40,7 +42,15 @@ SAME_FLIGHTS = ("seed", "track", "trial", "track_seed", "episode_seed")
 
 
 def read_rows(source: str) -> list[dict]:
-    """Every row of a study's flights.csv: `source` is a flights.csv path or a study run id."""
+    """Every row of a study's flights.csv: `source` is a flights.csv path or a study run id, or
+    several joined by `+` (a control flown in a run of its own beside the study it pairs with),
+    which must not fly the same model twice."""
+    if "+" in source:
+        parts = [read_rows(part) for part in source.split("+")]
+        flown = Counter(model for rows in parts for model in {r["model"] for r in rows})
+        if twice := sorted(model for model, runs in flown.items() if runs > 1):
+            raise SystemExit(f"{source}: {twice} flown in more than one; join runs of other models")
+        return [r for rows in parts for r in rows]
     if Path(source).is_file():
         with Path(source).open() as file:
             return list(csv.DictReader(file))
@@ -101,6 +111,8 @@ def paired_cells(
 
 def run_name(source: str) -> str:
     """A run id as given, a kept flights.csv by its folder (docs/study-runs/<run>/)."""
+    if "+" in source:
+        return "+".join(run_name(part) for part in source.split("+"))
     return Path(source).parent.name if Path(source).is_file() else source[:8]
 
 
