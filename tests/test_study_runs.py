@@ -21,8 +21,8 @@ HARDER_TRACK_RUNS = ("b7b6b793", "4486650b", "80469ebc", "fa5c217e")  # CM-VAEs,
 RUNS = sorted((Path(__file__).parents[1] / "docs" / "study-runs").glob("*/flights.csv"))
 
 
-# make cautious on fa5c217e's trainings, its control, and the three on new tracks
-CAUTION_RUNS = ("5fcf6940", "0072ada1", "e0ddd942")
+# make cautious on fa5c217e's trainings, its control, the three on new tracks; on CM-VAE seed 4
+CAUTION_RUNS = ("5fcf6940", "0072ada1", "e0ddd942", "92ef20bd", "ece8e51e")
 
 
 def test_the_study_runs_cited_are_kept_whole():
@@ -93,6 +93,70 @@ def test_the_cautious_figures_cited_follow_from_the_kept_flights(
         assert line in printed
 
 
+@pytest.mark.parametrize(
+    "seed_3, seed_4, model_b, lines",
+    [
+        (
+            "5fcf6940+0072ada1",
+            "92ef20bd",
+            "BCE-UI5",
+            (
+                "(2,3) pooled: 29.69 - 27.38 = +2.31 [-0.73, +6.43], p 0.0040 (120 cells), "
+                "p 0.0312 by training (0 of 6 below zero)",
+                "(2.5,3.5) pooled: 21.78 - 21.12 = +0.66 [-2.91, +4.50], p 0.4469 (120 cells), "
+                "p 0.2500 by training (2 of 6 below zero)",
+            ),
+        ),
+        (
+            "5fcf6940+0072ada1",
+            "92ef20bd",
+            "BCE-UI5-slow",
+            (
+                "(2,3) pooled: 29.69 - 27.46 = +2.23 [-0.71, +6.24], p 0.0045 (120 cells), "
+                "p 0.0312 by training (0 of 6 below zero)",
+                "(2.5,3.5) pooled: 21.78 - 22.68 = -0.89 [-4.05, +2.36], p 0.2442 (120 cells), "
+                "p 0.2188 by training (4 of 6 below zero)",
+            ),
+        ),
+        (
+            "e0ddd942",
+            "ece8e51e",
+            "BCE-UI5",
+            (
+                "(2,3) pooled: 28.77 - 26.80 = +1.98 [-1.05, +6.22], p 0.0150 (120 cells), "
+                "p 0.0938 by training (1 of 6 below zero)",
+                "(2.5,3.5) pooled: 19.04 - 13.93 = +5.12 [+1.28, +9.30], p 0.0002 (120 cells), "
+                "p 0.0312 by training (0 of 6 below zero)",
+            ),
+        ),
+        (
+            "e0ddd942",
+            "ece8e51e",
+            "BCE-UI5-slow",
+            (
+                "(2,3) pooled: 28.77 - 27.44 = +1.33 [-1.26, +4.78], p 0.0690 (120 cells), "
+                "p 0.4062 by training (2 of 6 below zero)",
+                "(2.5,3.5) pooled: 19.04 - 14.29 = +4.75 [+0.88, +8.85], p 0.0002 (120 cells), "
+                "p 0.0312 by training (0 of 6 below zero)",
+            ),
+        ),
+    ],
+    ids=["ensemble", "control", "new-tracks-ensemble", "new-tracks-control"],
+)
+def test_the_cautious_pools_over_two_cm_vaes_cited_follow_from_the_kept_flights(
+    seed_3, seed_4, model_b, lines, capsys
+):
+    """docs/studies.md's cautious model against BCE-UI5 and its control, pooled over CM-VAE
+    seeds 3 (a study and its control's own run joined by +) and 4, on each set of tracks."""
+    script = analysis_script("paired_studies")
+    kept = RUNS[0].parents[1]
+    runs = ["+".join(str(kept / r / "flights.csv") for r in s.split("+")) for s in (seed_3, seed_4)]
+    script.pooled("BCE-UI5-cautious", model_b, runs)
+    printed = capsys.readouterr().out
+    for line in lines:
+        assert line in printed
+
+
 def test_a_control_flown_in_its_own_run_joins_the_study_it_pairs_with(capsys):
     """`A+B` reads two runs as one: within the joined run, the cautious model against its
     control is the cross-run figure above; a model flown in both runs is refused."""
@@ -152,12 +216,21 @@ def test_kept_tables_follow_from_the_kept_flights(flights):
                 "p 0.0007 by training (12 of 12 below zero)",
             ),
         ),
+        (
+            (*HARDER_TRACK_RUNS, "92ef20bd"),
+            (
+                "(2,3) pooled: 26.25 - 27.87 = -1.62 [-4.04, -0.16], p 0.0002 (300 cells), "
+                "p 0.0005 by training (14 of 15 below zero)",
+                "(2.5,3.5) pooled: 20.82 - 22.78 = -1.96 [-4.29, -0.03], p 0.0002 (300 cells), "
+                "p 0.0005 by training (14 of 15 below zero)",
+            ),
+        ),
     ],
-    ids=["three", "four"],
+    ids=["three", "four", "five"],
 )
 def test_the_pooled_figures_cited_follow_from_the_kept_flights(runs, lines, capsys):
-    """The three- and four-training pools of docs/studies.md and the README (harder tracks,
-    nested bootstrap, sign flips by cell and by policy training), printed as they cite them."""
+    """The three-, four- and five-training pools of docs/studies.md and the README (harder
+    tracks, nested bootstrap, sign flips by cell and by policy training), as they cite them."""
     script = analysis_script("paired_studies")
     harder = [str(RUNS[0].parents[1] / r / "flights.csv") for r in runs]
     script.pooled("BCE-UI5", "BC", harder)
