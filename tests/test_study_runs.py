@@ -21,6 +21,12 @@ HARDER_TRACK_RUNS = ("b7b6b793", "4486650b", "80469ebc", "fa5c217e")  # CM-VAEs,
 RUNS = sorted((Path(__file__).parents[1] / "docs" / "study-runs").glob("*/flights.csv"))
 
 
+def kept_flights(runs: str) -> str:
+    """The paired_studies source of kept runs: "5fcf6940+0072ada1" -> their flights.csv paths
+    joined by +."""
+    return "+".join(str(RUNS[0].parents[1] / run / "flights.csv") for run in runs.split("+"))
+
+
 # make cautious on fa5c217e's trainings, its control, the three on new tracks; on CM-VAE seed 4
 CAUTION_RUNS = ("5fcf6940", "0072ada1", "e0ddd942", "92ef20bd", "ece8e51e")
 
@@ -86,8 +92,7 @@ def test_the_cautious_figures_cited_follow_from_the_kept_flights(
 ):
     """docs/studies.md's paired differences across the cautious study and its control."""
     script = analysis_script("paired_studies")
-    path = RUNS[0].parents[1]
-    script.main(str(path / a / "flights.csv"), model_a, str(path / b / "flights.csv"), model_b)
+    script.main(kept_flights(a), model_a, kept_flights(b), model_b)
     printed = capsys.readouterr().out
     for line in lines:
         assert line in printed
@@ -149,9 +154,7 @@ def test_the_cautious_pools_over_two_cm_vaes_cited_follow_from_the_kept_flights(
     """docs/studies.md's cautious model against BCE-UI5 and its control, pooled over CM-VAE
     seeds 3 (a study and its control's own run joined by +) and 4, on each set of tracks."""
     script = analysis_script("paired_studies")
-    kept = RUNS[0].parents[1]
-    runs = ["+".join(str(kept / r / "flights.csv") for r in s.split("+")) for s in (seed_3, seed_4)]
-    script.pooled("BCE-UI5-cautious", model_b, runs)
+    script.pooled("BCE-UI5-cautious", model_b, [kept_flights(seed_3), kept_flights(seed_4)])
     printed = capsys.readouterr().out
     for line in lines:
         assert line in printed
@@ -161,15 +164,13 @@ def test_a_control_flown_in_its_own_run_joins_the_study_it_pairs_with(capsys):
     """`A+B` reads two runs as one: within the joined run, the cautious model against its
     control is the cross-run figure above; a model flown in both runs is refused."""
     script = analysis_script("paired_studies")
-    kept = RUNS[0].parents[1]
-    joined = f"{kept / '5fcf6940' / 'flights.csv'}+{kept / '0072ada1' / 'flights.csv'}"
-    script.pooled("BCE-UI5-cautious", "BCE-UI5-slow", [joined])
+    script.pooled("BCE-UI5-cautious", "BCE-UI5-slow", [kept_flights("5fcf6940+0072ada1")])
     assert (
         "(2,3) 5fcf6940+0072ada1: 30.63 - 27.80 = +2.83 [-0.67, +7.20], p 0.0230 (60 cells)"
         in capsys.readouterr().out
     )
     with pytest.raises(SystemExit, match=r"\['BC', 'BCE-UI5', 'expert'\] flown in more than one"):
-        script.read_rows(f"{kept / '5fcf6940' / 'flights.csv'}+{kept / 'fa5c217e' / 'flights.csv'}")
+        script.read_rows(kept_flights("5fcf6940+fa5c217e"))
 
 
 @pytest.mark.parametrize("flights", RUNS, ids=[p.parent.name for p in RUNS])
@@ -232,8 +233,7 @@ def test_the_pooled_figures_cited_follow_from_the_kept_flights(runs, lines, caps
     """The three-, four- and five-training pools of docs/studies.md and the README (harder
     tracks, nested bootstrap, sign flips by cell and by policy training), as they cite them."""
     script = analysis_script("paired_studies")
-    harder = [str(RUNS[0].parents[1] / r / "flights.csv") for r in runs]
-    script.pooled("BCE-UI5", "BC", harder)
+    script.pooled("BCE-UI5", "BC", [kept_flights(run) for run in runs])
     printed = capsys.readouterr().out
     for line in lines:
         assert line in printed
