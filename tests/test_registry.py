@@ -57,6 +57,58 @@ def test_flying_policy_by_alias_flies_like_its_run(smoke_models, frames, kind):
     np.testing.assert_allclose(out["std_epistemic"], epistemic.numpy(), rtol=1e-5, atol=1e-6)
 
 
+def test_registered_ensemble_flies_its_cautious_variant(smoke_models):
+    """params={"cautious": True}: the same command slowed by one factor min(1, max(floor,
+    q / e)) on vx, vy and the yaw rate, vz and the stds unchanged, and the command the study's
+    BCE-UI5-cautious path gives; a BC asked for caution refuses."""
+    cfg = load_config(smoke_models["overrides"])
+    with open_dataset(smoke_models["paths"]["policy"], "policy") as file:
+        frames = file["images"][:200]  # enough that some pass the 0.9 quantile of disagreement
+    uri = f"models:/{registry.REGISTERED['ensemble']}@smoke-latest"
+    with tracking_uri(smoke_models["uri"]):
+        mlflow.set_tracking_uri(smoke_models["uri"])
+        model = mlflow.pyfunc.load_model(uri)
+        plain = model.predict(frames)
+        cautious = model.predict(frames, params={"cautious": True})
+        run = mlflow.get_run(store.registered_run(uri))
+        _, payload = store.load_policy_payload(cfg, "ensemble", LATENT, run.info.run_id)
+        encoder = payloads.cmvae_from_payload(
+            store.load_cmvae_payload(cfg, run.data.params["lineage.vae_run_id"])[0]
+        )
+        bc = mlflow.pyfunc.load_model(f"models:/{registry.REGISTERED['bc']}@smoke-latest")
+        with pytest.raises(Exception, match="no cautious variant"):
+            bc.predict(frames[:1], params={"cautious": True})
+    for key in ("std_total", "std_epistemic"):
+        np.testing.assert_array_equal(cautious[key], plain[key])
+    np.testing.assert_array_equal(cautious["command"][:, 2], plain["command"][:, 2])  # vz
+    factor = cautious["command"][:, [0, 1, 3]] / plain["command"][:, [0, 1, 3]]
+    np.testing.assert_allclose(factor, factor[:, :1].repeat(3, axis=1), rtol=1e-5)
+    factor = factor[:, 0]
+    floor = cfg.policy.caution.floor
+    assert ((factor >= floor - 1e-6) & (factor <= 1 + 1e-6)).all()
+    assert (factor < 1 - 1e-6).any() and (factor > 1 - 1e-6).any()
+    # one reference q for every frame: factor = q / e where it is between floor and 1
+    commands = RangeNormaliser(**payload["commands_range"])
+    score = (cautious["std_epistemic"] / commands.scale().numpy()).mean(axis=1)
+    between = (factor > floor + 1e-4) & (factor < 1 - 1e-4)
+    reference = factor[between] * score[between]
+    np.testing.assert_allclose(reference, reference[0], rtol=1e-4)
+    assert (score[factor > 1 - 1e-6] <= reference[0] * (1 + 1e-4)).all()
+    # the same model as the study flies it (flight_worker: policy_for with the validation frames)
+    spec = ModelSpec("BCE", "ensemble", cfg.eval.samples, cfg.eval.members, cautious=True)
+    policy = policy_for(
+        encoder,
+        payloads.build_head(payload),
+        spec,
+        commands,
+        to_python(cfg.policy),
+        validation=payload["validation_inputs"],
+    )
+    policy.reseed(int(run.data.params["policy.seed"]))
+    action = policy(torch.from_numpy(frames).movedim(-1, -3))[0]
+    np.testing.assert_allclose(cautious["command"], action.numpy(), rtol=1e-5, atol=1e-6)
+
+
 def test_cmvae_by_alias_encodes_like_its_run(smoke_models, frames):
     cfg = load_config(smoke_models["overrides"])
     with tracking_uri(smoke_models["uri"]):

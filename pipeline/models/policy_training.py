@@ -216,6 +216,7 @@ def train_policy(
                 "FlyingPolicy",
                 (cfg.sim.camera.height, cfg.sim.camera.width),
                 flying_settings(cfg, kind),
+                {"cautious": False},  # BC too: asked for caution, it says it has none
             )
         log_prediction_plot(best.eval(), kind, mu[val_idx], logvar[val_idx], target[val_idx], norm)
         final = {k: round(v, 4) for k, v in final.items()}
@@ -251,15 +252,14 @@ def log_prediction_plot(
 
 def flying_settings(cfg: DictConfig, kind: str) -> dict:
     """Algorithm 1's test-time settings of the registered flying policy: the ensemble with
-    eval.samples latent samples x eval.members members (BCE in make eval), BC with one sample."""
+    eval.samples latent samples x eval.members members (BCE in make eval), and policy.caution
+    for its cautious variant; BC with one sample."""
     ensemble = kind == "ensemble"
+    keys = ("bc_latent", "propagation", "action", "unscented", *(("caution",) if ensemble else ()))
     return {
         "name": "BCE" if ensemble else "BC",
         "samples": cfg.eval.samples if ensemble else 1,
         "members": cfg.eval.members if ensemble else 1,
-        **{
-            key: to_python(cfg.policy[key])
-            for key in ("bc_latent", "propagation", "action", "unscented")
-        },
+        **{key: to_python(cfg.policy[key]) for key in keys},
         "seed": cfg.policy.seed,
     }

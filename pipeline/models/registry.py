@@ -16,6 +16,7 @@ from __future__ import annotations
 import importlib.metadata
 import json
 import tempfile
+from dataclasses import replace
 from pathlib import Path
 from types import SimpleNamespace
 from typing import Any
@@ -77,7 +78,13 @@ class CMVAEModel(PythonModel):
 
 class FlyingPolicy(PythonModel):
     """Frames -> command (vx, vy, vz, yaw rate) and its predictive std (total, aleatoric,
-    epistemic, input-induced), with N samples x M members from the model config."""
+    epistemic, input-induced), with N samples x M members from the model config.
+
+    An ensemble registered with `caution` in its config also flies as its cautious variant
+    (`params={"cautious": True}`: the command slowed where the members disagree, calibrated
+    on the ensemble's validation frames, as `make cautious` flies BCE-UI5-cautious); both
+    variants draw the same latent samples, so they differ only by that factor.
+    """
 
     def load_context(self, context) -> None:
         config = json.loads(Path(context.artifacts["settings"]).read_text())
@@ -85,14 +92,31 @@ class FlyingPolicy(PythonModel):
         payload = _load(context.artifacts["policy"])
         spec = ModelSpec(config["name"], payload["kind"], config["samples"], config["members"])
         commands = RangeNormaliser(**payload["commands_range"])
-        self.policy = policy_for(encoder, build_head(payload), spec, commands, config)
-        self.policy.reseed(config["seed"])
+        head = build_head(payload)
+        self.policies = {False: policy_for(encoder, head, spec, commands, config)}
+        if "caution" in config and "validation_inputs" in payload:
+            self.policies[True] = policy_for(
+                encoder,
+                head,
+                replace(spec, cautious=True),
+                commands,
+                config,
+                validation=payload["validation_inputs"],
+            )
+        for policy in self.policies.values():
+            policy.reseed(config["seed"])
 
     @torch.no_grad()
     def predict(
         self, context, model_input: np.ndarray, params: dict | None = None
     ) -> dict[str, np.ndarray]:
-        action, total, aleatoric, epistemic, induced = self.policy(
+        cautious = bool((params or {}).get("cautious", False))
+        if cautious not in self.policies:
+            raise ValueError(
+                "this policy has no cautious variant (only an ensemble registered with "
+                "policy.caution has one); predict without params={'cautious': True}"
+            )
+        action, total, aleatoric, epistemic, induced = self.policies[cautious](
             _frames(model_input).movedim(-1, -3)
         )
         return {
@@ -137,9 +161,11 @@ def log_and_register(
     model_class: str,
     image_size: tuple[int, int],
     settings: dict[str, Any] | None = None,
+    params: dict[str, Any] | None = None,
 ) -> str:
     """Log `payloads` as a pyfunc model (MODEL_CLASSES[model_class] with `settings` as its
-    model config) of the active run, register it as REGISTERED[kind] and point `<scale>-latest`
+    model config; `params`, the predict-time parameters with their defaults, in its
+    signature) of the active run, register it as REGISTERED[kind] and point `<scale>-latest`
     at the new version; returns the version."""
     example = np.zeros((1, *image_size, 3), dtype=np.uint8)
     # Building the networks (here and in MLflow's check of the input example) draws initial
@@ -157,7 +183,7 @@ def log_and_register(
             name=MODEL_NAME,
             python_model=str(CODE),
             artifacts=files,
-            signature=infer_signature(example, output),
+            signature=infer_signature(example, output, params),
             input_example=example,
             pip_requirements=requirements(),
             registered_model_name=REGISTERED[kind],
