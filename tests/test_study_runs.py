@@ -160,6 +160,27 @@ def test_the_cautious_pools_over_two_cm_vaes_cited_follow_from_the_kept_flights(
         assert line in printed
 
 
+@pytest.mark.parametrize(
+    "run, cautious, control",
+    [
+        ("5fcf6940+0072ada1", "1.053 over 84", "1.051 over 88"),
+        ("92ef20bd", "1.045 over 71", "1.052 over 77"),
+        ("e0ddd942", "1.065 over 65", "1.052 over 68"),
+        ("ece8e51e", "1.057 over 57", "1.051 over 59"),
+    ],
+)
+def test_the_lap_ratios_cited_follow_from_the_kept_flights(run, cautious, control, capsys):
+    """docs/studies.md's lap-time ratios against BCE-UI5 (how much slower the cautious model
+    and its control fly), on the flights both finished; BCE-UI5 against itself is 1."""
+    analysis_script("paired_studies").lap_ratios("BCE-UI5", kept_flights(run))
+    printed = capsys.readouterr().out.splitlines()
+    assert f"BCE-UI5-cautious: {cautious} flights" in printed
+    assert f"BCE-UI5-slow: {control} flights" in printed
+    assert any(line.startswith("BCE-UI5: 1.000 over") for line in printed)
+    with pytest.raises(SystemExit, match="'BC-nope' finished no flight"):
+        analysis_script("paired_studies").lap_ratios("BC-nope", kept_flights(run))
+
+
 def test_a_control_flown_in_its_own_run_joins_the_study_it_pairs_with(capsys):
     """`A+B` reads two runs as one: within the joined run, the cautious model against its
     control is the cross-run figure above; a model flown in both runs is refused."""

@@ -19,11 +19,15 @@ Two uses:
   spread between CM-VAE trainings widens it; p is the sign-flip test over every cell, then
   over whole policy trainings (each training's mean over the tracks), which does not take a
   training's cells as independent.
+- `--laps REFERENCE RUN`: how much slower each model of a run flies than REFERENCE, its total
+  lap time over REFERENCE's on the flights both finished (the same seed, level, track and
+  trial), as the cautious model and its matched-speed control are compared.
 A RUN may be several joined by `+` (`5fcf6940+0072ada1`: a study and its control, flown in a
 run of its own on the same tracks), read as one.
 
 Usage: .venv/bin/python docs/analysis/paired_studies.py RUN_A MODEL_A RUN_B MODEL_B
        .venv/bin/python docs/analysis/paired_studies.py --pool MODEL_A MODEL_B RUN [RUN ...]
+       .venv/bin/python docs/analysis/paired_studies.py --laps REFERENCE RUN
 """
 
 import csv
@@ -173,10 +177,29 @@ def pooled(model_a: str, model_b: str, sources: list[str]) -> None:
         )
 
 
+def lap_ratios(reference: str, source: str) -> None:
+    """Each model's total lap time over REFERENCE's on the flights both finished."""
+    finished: dict[str, dict[tuple[str, ...], float]] = defaultdict(dict)
+    for r in read_rows(source):
+        if r["ending"] == "finished":
+            flight = (r["seed"], r["level"], r["track"], r["trial"])
+            finished[r["model"]][flight] = float(r["lap_time_s"])
+    if reference not in finished:
+        raise SystemExit(f"{source}: {reference!r} finished no flight; name a model it flew")
+    laps = finished[reference]
+    print(f"lap time / {reference}'s on the flights both finished, {run_name(source)}")
+    for model, own in sorted(finished.items()):
+        if both := sorted(set(own) & set(laps)):
+            ratio = sum(own[f] for f in both) / sum(laps[f] for f in both)
+            print(f"{model}: {ratio:.3f} over {len(both)} flights")
+
+
 if __name__ == "__main__":
     if sys.argv[1:2] == ["--pool"] and len(sys.argv) >= 5:
         pooled(sys.argv[2], sys.argv[3], sys.argv[4:])
-    elif len(sys.argv) == 5 and sys.argv[1] != "--pool":
+    elif sys.argv[1:2] == ["--laps"] and len(sys.argv) == 4:
+        lap_ratios(sys.argv[2], sys.argv[3])
+    elif len(sys.argv) == 5 and sys.argv[1] not in ("--pool", "--laps"):
         main(*sys.argv[1:])
     else:
         raise SystemExit("\n".join(__doc__.strip().splitlines()[-2:]))
