@@ -198,6 +198,12 @@ class PredictivePolicy(nn.Module):
         mean, var, wm, wc = self.components_at(mu, logvar)
         return float(torch.quantile(disagreement(mixture_moments(mean, var, wm, wc).epistemic), q))
 
+    @property
+    def slows(self) -> bool:
+        """Whether the command is scaled at all (a cautious model or its control): the paper's
+        models never multiply, so their flights stay those of the runs before caution existed."""
+        return self.caution_reference is not None or self.ground_speed != 1.0
+
     def caution_scale(self, epistemic: torch.Tensor) -> torch.Tensor:
         """(B, K) factors on the physical command: min(1, max(floor, q / e)) times the constant
         ground_speed on SLOWED, 1 on the climb rate."""
@@ -298,7 +304,7 @@ class PredictivePolicy(nn.Module):
     def forward(self, pixels: torch.Tensor, gate_pose=None, vehicle_state=None):
         command, out = self.choose(pixels, gate_pose, vehicle_state)
         action = self.commands.denormalise(command)
-        if self.caution_reference is not None or self.ground_speed != 1.0:
+        if self.slows:
             action = action * self.caution_scale(out.epistemic)
         scale = self.commands.scale()
         parts = (out.variance, out.aleatoric, out.epistemic, out.input)
