@@ -28,7 +28,7 @@ def kept_flights(runs: str) -> str:
 
 
 # make cautious on fa5c217e's trainings, its control, the three on new tracks; on CM-VAE seed 4
-CAUTION_RUNS = ("5fcf6940", "0072ada1", "e0ddd942", "92ef20bd", "ece8e51e")
+CAUTION_RUNS = ("5fcf6940", "0072ada1", "e0ddd942", "92ef20bd", "ece8e51e", "b3131dc2")
 
 
 def test_the_study_runs_cited_are_kept_whole():
@@ -167,6 +167,7 @@ def test_the_cautious_pools_over_two_cm_vaes_cited_follow_from_the_kept_flights(
         ("92ef20bd", "1.045 over 71", "1.052 over 77"),
         ("e0ddd942", "1.065 over 65", "1.052 over 68"),
         ("ece8e51e", "1.057 over 57", "1.051 over 59"),
+        ("b3131dc2", "1.048 over 54", "1.051 over 55"),
     ],
 )
 def test_the_lap_ratios_cited_follow_from_the_kept_flights(run, cautious, control, capsys):
