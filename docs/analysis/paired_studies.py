@@ -182,7 +182,7 @@ def lap_ratios(reference: str, source: str) -> None:
     finished: dict[str, dict[tuple[str, ...], float]] = defaultdict(dict)
     for r in read_rows(source):
         if r["ending"] == "finished":
-            flight = (r["seed"], r["level"], r["track"], r["trial"])
+            flight = (r["level"], *(r[k] for k in SAME_FLIGHTS))
             finished[r["model"]][flight] = float(r["lap_time_s"])
     if reference not in finished:
         raise SystemExit(f"{source}: {reference!r} finished no flight; name a model it flew")
