@@ -28,13 +28,15 @@ def kept_flights(runs: str) -> str:
 
 
 # make cautious on fa5c217e's trainings, its control, the three on new tracks; on CM-VAE seed 4
-CAUTION_RUNS = ("5fcf6940", "0072ada1", "e0ddd942", "92ef20bd", "ece8e51e", "b3131dc2")
+# (both track sets); on seed 5, its held-out tracks (6000) and seed 5000
+CAUTION_RUNS = ("5fcf6940", "0072ada1", "e0ddd942", "92ef20bd", "ece8e51e", "b3131dc2", "0e90c006")
+BC_RUNS = ("c8dceef7", "d0bf4546")  # BC alone on seed 5's tracks 6000 and 5000
 
 
 def test_the_study_runs_cited_are_kept_whole():
     """Every kept run has its tables; comparisons.csv wherever the study flew two models (the
     control's run flew one)."""
-    cited = {"16cf23fa", "1f29474f", *HARDER_TRACK_RUNS, *CAUTION_RUNS}
+    cited = {"16cf23fa", "1f29474f", *HARDER_TRACK_RUNS, *CAUTION_RUNS, *BC_RUNS}
     assert cited <= {p.parent.name for p in RUNS}
     for flights in RUNS:
         assert (flights.parent / "table1.csv").is_file()
@@ -84,13 +86,34 @@ def test_the_cautious_study_flew_fa5c217e_s_flights_again_to_the_digit():
                 "(2.5,3.5): 23.55 - 22.38 = +1.17 [-0.80, +4.24], p 0.1122 (60 cells)",
             ),
         ),
+        (
+            "b3131dc2",
+            "BCE-UI5-cautious",
+            "c8dceef7",
+            "BC",
+            (
+                "(2,3): 28.13 - 29.10 = -0.97 [-3.98, +2.80], p 0.4059 (60 cells)",
+                "(2.5,3.5): 17.58 - 16.87 = +0.72 [-4.12, +5.57], p 0.6808 (60 cells)",
+            ),
+        ),
+        (
+            "0e90c006",
+            "BCE-UI5",
+            "d0bf4546",
+            "BC",
+            (
+                "(2,3): 25.83 - 28.65 = -2.82 [-6.20, +0.70], p 0.0077 (60 cells)",
+                "(2.5,3.5): 12.78 - 18.52 = -5.73 [-9.85, -2.30], p 0.0002 (60 cells)",
+            ),
+        ),
     ],
-    ids=["cautious-slow", "slow-ensemble"],
+    ids=["cautious-slow", "slow-ensemble", "held-out-cautious-bc", "seed-5000-ensemble-bc"],
 )
 def test_the_cautious_figures_cited_follow_from_the_kept_flights(
     a, model_a, b, model_b, lines, capsys
 ):
-    """docs/studies.md's paired differences across the cautious study and its control."""
+    """docs/studies.md's paired differences across the cautious study and its control, and
+    across the seed-5 cautious studies and BC's runs on the same tracks."""
     script = analysis_script("paired_studies")
     script.main(kept_flights(a), model_a, kept_flights(b), model_b)
     printed = capsys.readouterr().out
@@ -99,11 +122,10 @@ def test_the_cautious_figures_cited_follow_from_the_kept_flights(
 
 
 @pytest.mark.parametrize(
-    "seed_3, seed_4, model_b, lines",
+    "runs, model_b, lines",
     [
         (
-            "5fcf6940+0072ada1",
-            "92ef20bd",
+            ("5fcf6940+0072ada1", "92ef20bd"),
             "BCE-UI5",
             (
                 "(2,3) pooled: 29.69 - 27.38 = +2.31 [-0.73, +6.43], p 0.0040 (120 cells), "
@@ -113,8 +135,7 @@ def test_the_cautious_figures_cited_follow_from_the_kept_flights(
             ),
         ),
         (
-            "5fcf6940+0072ada1",
-            "92ef20bd",
+            ("5fcf6940+0072ada1", "92ef20bd"),
             "BCE-UI5-slow",
             (
                 "(2,3) pooled: 29.69 - 27.46 = +2.23 [-0.71, +6.24], p 0.0045 (120 cells), "
@@ -124,8 +145,7 @@ def test_the_cautious_figures_cited_follow_from_the_kept_flights(
             ),
         ),
         (
-            "e0ddd942",
-            "ece8e51e",
+            ("e0ddd942", "ece8e51e"),
             "BCE-UI5",
             (
                 "(2,3) pooled: 28.77 - 26.80 = +1.98 [-1.05, +6.22], p 0.0150 (120 cells), "
@@ -135,8 +155,7 @@ def test_the_cautious_figures_cited_follow_from_the_kept_flights(
             ),
         ),
         (
-            "e0ddd942",
-            "ece8e51e",
+            ("e0ddd942", "ece8e51e"),
             "BCE-UI5-slow",
             (
                 "(2,3) pooled: 28.77 - 27.44 = +1.33 [-1.26, +4.78], p 0.0690 (120 cells), "
@@ -145,16 +164,44 @@ def test_the_cautious_figures_cited_follow_from_the_kept_flights(
                 "p 0.0312 by training (0 of 6 below zero)",
             ),
         ),
+        (
+            ("e0ddd942", "ece8e51e", "0e90c006"),
+            "BCE-UI5",
+            (
+                "(2,3) pooled: 28.63 - 26.48 = +2.15 [-0.76, +5.66], p 0.0027 (180 cells), "
+                "p 0.0117 by training (1 of 9 below zero)",
+                "(2.5,3.5) pooled: 18.73 - 13.54 = +5.19 [+1.59, +9.38], p 0.0002 (180 cells), "
+                "p 0.0039 by training (0 of 9 below zero)",
+            ),
+        ),
+        (
+            ("e0ddd942", "ece8e51e", "0e90c006"),
+            "BCE-UI5-slow",
+            (
+                "(2,3) pooled: 28.63 - 26.42 = +2.21 [-0.50, +5.72], p 0.0017 (180 cells), "
+                "p 0.0547 by training (2 of 9 below zero)",
+                "(2.5,3.5) pooled: 18.73 - 13.34 = +5.39 [+1.86, +9.43], p 0.0002 (180 cells), "
+                "p 0.0039 by training (0 of 9 below zero)",
+            ),
+        ),
     ],
-    ids=["ensemble", "control", "new-tracks-ensemble", "new-tracks-control"],
+    ids=[
+        "ensemble",
+        "control",
+        "new-tracks-ensemble",
+        "new-tracks-control",
+        "three-trainings-ensemble",
+        "three-trainings-control",
+    ],
 )
-def test_the_cautious_pools_over_two_cm_vaes_cited_follow_from_the_kept_flights(
-    seed_3, seed_4, model_b, lines, capsys
+def test_the_cautious_pools_over_cm_vaes_cited_follow_from_the_kept_flights(
+    runs, model_b, lines, capsys
 ):
     """docs/studies.md's cautious model against BCE-UI5 and its control, pooled over CM-VAE
-    seeds 3 (a study and its control's own run joined by +) and 4, on each set of tracks."""
+    seeds 3 (on the seed-4000 tracks a study and its control's own run joined by +) and 4, on
+    each set of tracks, and over seeds 3, 4 and 5 on the seed-5000 tracks."""
     script = analysis_script("paired_studies")
-    script.pooled("BCE-UI5-cautious", model_b, [kept_flights(seed_3), kept_flights(seed_4)])
+    script.pooled("BCE-UI5-cautious", model_b, [kept_flights(run) for run in runs])
     printed = capsys.readouterr().out
     for line in lines:
         assert line in printed
@@ -168,6 +215,7 @@ def test_the_cautious_pools_over_two_cm_vaes_cited_follow_from_the_kept_flights(
         ("e0ddd942", "1.065 over 65", "1.052 over 68"),
         ("ece8e51e", "1.057 over 57", "1.051 over 59"),
         ("b3131dc2", "1.048 over 54", "1.051 over 55"),
+        ("0e90c006", "1.049 over 48", "1.052 over 48"),
     ],
 )
 def test_the_lap_ratios_cited_follow_from_the_kept_flights(run, cautious, control, capsys):
