@@ -28,8 +28,17 @@ def kept_flights(runs: str) -> str:
 
 
 # make cautious on fa5c217e's trainings, its control, the three on new tracks; on CM-VAE seed 4
-# (both track sets); on seed 5, its held-out tracks (6000) and seed 5000
-CAUTION_RUNS = ("5fcf6940", "0072ada1", "e0ddd942", "92ef20bd", "ece8e51e", "b3131dc2", "0e90c006")
+# (both track sets); on seed 5, its held-out tracks (6000), seed 5000 and seed 4000
+CAUTION_RUNS = (
+    "5fcf6940",
+    "0072ada1",
+    "e0ddd942",
+    "92ef20bd",
+    "ece8e51e",
+    "b3131dc2",
+    "0e90c006",
+    "a286f485",
+)
 BC_RUNS = ("c8dceef7", "d0bf4546")  # BC alone on seed 5's tracks 6000 and 5000
 
 
@@ -184,6 +193,16 @@ def test_the_cautious_figures_cited_follow_from_the_kept_flights(
                 "p 0.0039 by training (0 of 9 below zero)",
             ),
         ),
+        (
+            ("5fcf6940", "92ef20bd", "a286f485"),
+            "BC",
+            (
+                "(2,3) pooled: 29.50 - 27.88 = +1.62 [-0.57, +4.42], p 0.0057 (180 cells), "
+                "p 0.0312 by training (1 of 9 below zero)",
+                "(2.5,3.5) pooled: 21.73 - 22.96 = -1.23 [-4.48, +1.73], p 0.0420 (180 cells), "
+                "p 0.1523 by training (5 of 9 below zero)",
+            ),
+        ),
     ],
     ids=[
         "ensemble",
@@ -192,6 +211,7 @@ def test_the_cautious_figures_cited_follow_from_the_kept_flights(
         "new-tracks-control",
         "three-trainings-ensemble",
         "three-trainings-control",
+        "seed-4000-three-trainings-bc",
     ],
 )
 def test_the_cautious_pools_over_cm_vaes_cited_follow_from_the_kept_flights(
@@ -199,7 +219,8 @@ def test_the_cautious_pools_over_cm_vaes_cited_follow_from_the_kept_flights(
 ):
     """docs/studies.md's cautious model against BCE-UI5 and its control, pooled over CM-VAE
     seeds 3 (on the seed-4000 tracks a study and its control's own run joined by +) and 4, on
-    each set of tracks, and over seeds 3, 4 and 5 on the seed-5000 tracks."""
+    each set of tracks, and over seeds 3, 4 and 5 (against BC too on the seed-4000 tracks, where
+    5fcf6940 flew BC)."""
     script = analysis_script("paired_studies")
     script.pooled("BCE-UI5-cautious", model_b, [kept_flights(run) for run in runs])
     printed = capsys.readouterr().out
@@ -216,6 +237,7 @@ def test_the_cautious_pools_over_cm_vaes_cited_follow_from_the_kept_flights(
         ("ece8e51e", "1.057 over 57", "1.051 over 59"),
         ("b3131dc2", "1.048 over 54", "1.051 over 55"),
         ("0e90c006", "1.049 over 48", "1.052 over 48"),
+        ("a286f485", "1.040 over 74", "1.051 over 69"),
     ],
 )
 def test_the_lap_ratios_cited_follow_from_the_kept_flights(run, cautious, control, capsys):
@@ -296,8 +318,17 @@ def test_kept_tables_follow_from_the_kept_flights(flights):
                 "p 0.0005 by training (14 of 15 below zero)",
             ),
         ),
+        (
+            (*HARDER_TRACK_RUNS, "92ef20bd", "a286f485"),
+            (
+                "(2,3) pooled: 26.34 - 27.88 = -1.54 [-3.70, -0.09], p 0.0002 (360 cells), "
+                "p 0.0002 by training (17 of 18 below zero)",
+                "(2.5,3.5) pooled: 20.72 - 23.13 = -2.41 [-4.96, -0.36], p 0.0002 (360 cells), "
+                "p 0.0005 by training (17 of 18 below zero)",
+            ),
+        ),
     ],
-    ids=["three", "four", "five"],
+    ids=["three", "four", "five", "six"],
 )
 def test_the_pooled_figures_cited_follow_from_the_kept_flights(runs, lines, capsys):
     """The three-, four- and five-training pools of docs/studies.md and the README (harder
