@@ -40,12 +40,14 @@ CAUTION_RUNS = (
     "a286f485",
 )
 BC_RUNS = ("c8dceef7", "d0bf4546")  # BC alone on seed 5's tracks 6000 and 5000
+# a286f485's trainings flown again with the first members only: eval.members=1 and 3
+MEMBER_RUNS = ("0ec3f55c", "c515918e")
 
 
 def test_the_study_runs_cited_are_kept_whole():
     """Every kept run has its tables; comparisons.csv wherever the study flew two models (the
     control's run flew one)."""
-    cited = {"16cf23fa", "1f29474f", *HARDER_TRACK_RUNS, *CAUTION_RUNS, *BC_RUNS}
+    cited = {"16cf23fa", "1f29474f", *HARDER_TRACK_RUNS, *CAUTION_RUNS, *BC_RUNS, *MEMBER_RUNS}
     assert cited <= {p.parent.name for p in RUNS}
     for flights in RUNS:
         assert (flights.parent / "table1.csv").is_file()
@@ -115,19 +117,113 @@ def test_the_cautious_study_flew_fa5c217e_s_flights_again_to_the_digit():
                 "(2.5,3.5): 12.78 - 18.52 = -5.73 [-9.85, -2.30], p 0.0002 (60 cells)",
             ),
         ),
+        (
+            "0ec3f55c",
+            "BCE-UI5",
+            "a286f485",
+            "BCE-UI5",
+            (
+                "(2,3): 26.20 - 26.77 = -0.57 [-3.52, +1.80], p 0.6051 (60 cells)",
+                "(2.5,3.5): 20.95 - 20.20 = +0.75 [-2.62, +4.43], p 0.5721 (60 cells)",
+            ),
+        ),
+        (
+            "c515918e",
+            "BCE-UI5",
+            "a286f485",
+            "BCE-UI5",
+            (
+                "(2,3): 26.53 - 26.77 = -0.23 [-2.25, +1.20], p 0.6888 (60 cells)",
+                "(2.5,3.5): 20.60 - 20.20 = +0.40 [-1.73, +3.00], p 0.6463 (60 cells)",
+            ),
+        ),
+        (
+            "0ec3f55c",
+            "BCE-UI5",
+            "a286f485",
+            "BC",
+            (
+                "(2,3): 26.20 - 27.90 = -1.70 [-5.78, +2.33], p 0.1922 (60 cells)",
+                "(2.5,3.5): 20.95 - 24.88 = -3.93 [-8.22, -0.65], p 0.0017 (60 cells)",
+            ),
+        ),
+        (
+            "c515918e",
+            "BCE-UI5",
+            "a286f485",
+            "BC",
+            (
+                "(2,3): 26.53 - 27.90 = -1.37 [-4.63, +1.75], p 0.1920 (60 cells)",
+                "(2.5,3.5): 20.60 - 24.88 = -4.28 [-8.53, -0.98], p 0.0007 (60 cells)",
+            ),
+        ),
+        (
+            "0ec3f55c",
+            "BCE-UI1",
+            "a286f485",
+            "BC",
+            (
+                "(2,3): 25.87 - 27.90 = -2.03 [-5.70, +1.47], p 0.0995 (60 cells)",
+                "(2.5,3.5): 20.98 - 24.88 = -3.90 [-7.78, -0.93], p 0.0015 (60 cells)",
+            ),
+        ),
     ],
-    ids=["cautious-slow", "slow-ensemble", "held-out-cautious-bc", "seed-5000-ensemble-bc"],
+    ids=[
+        "cautious-slow",
+        "slow-ensemble",
+        "held-out-cautious-bc",
+        "seed-5000-ensemble-bc",
+        "one-member-five",
+        "three-members-five",
+        "one-member-bc",
+        "three-members-bc",
+        "one-member-one-sample-bc",
+    ],
 )
-def test_the_cautious_figures_cited_follow_from_the_kept_flights(
+def test_the_paired_figures_cited_follow_from_the_kept_flights(
     a, model_a, b, model_b, lines, capsys
 ):
-    """docs/studies.md's paired differences across the cautious study and its control, and
-    across the seed-5 cautious studies and BC's runs on the same tracks."""
+    """docs/studies.md's paired differences across kept runs that flew the same tracks and
+    trainings: the cautious study and its control, the seed-5 cautious studies and BC's runs,
+    and BCE-UI5 with fewer members (`eval.members`) against a286f485's five and its BC."""
     script = analysis_script("paired_studies")
     script.main(kept_flights(a), model_a, kept_flights(b), model_b)
     printed = capsys.readouterr().out
     for line in lines:
         assert line in printed
+
+
+def gates_by_flight(run: str, model: str) -> dict[tuple[str, ...], int]:
+    """Gates passed by each flight of a model in a kept run, keyed by (seed, level, track,
+    trial): the same flight in two runs on the same tracks and trainings."""
+    path = RUNS[0].parents[1] / run / "flights.csv"
+    keys = ("seed", "level", "track", "trial")
+    return {
+        tuple(r[k] for k in keys): int(r["gates_passed"])
+        for r in csv.DictReader(path.open())
+        if r["model"] == model
+    }
+
+
+def test_the_ensemble_size_counts_cited_follow_from_the_kept_flights():
+    """docs/studies.md's "How many members": failed flights of 60 per level, and how many of
+    the 120 paired flights pass as many gates with fewer members as with five."""
+    five = gates_by_flight("a286f485", "BCE-UI5")
+    flown = {
+        ("a286f485", "BC"): (12, 16),
+        ("a286f485", "BCE-UI5"): (11, 28),
+        ("c515918e", "BCE-UI5"): (14, 27),
+        ("0ec3f55c", "BCE-UI5"): (13, 26),
+        ("0ec3f55c", "BCE-UI1"): (14, 27),
+    }
+    for (run, model), failed in flown.items():
+        gates = gates_by_flight(run, model)
+        assert len(gates) == 120
+        assert tuple(sum(g < 32 for k, g in gates.items() if k[1] == lv) for lv in "01") == failed
+    for run, same in (("0ec3f55c", 101), ("c515918e", 104)):
+        fewer = gates_by_flight(run, "BCE-UI5")
+        assert fewer.keys() == five.keys()
+        assert sum(fewer[k] == five[k] for k in five) == same
 
 
 @pytest.mark.parametrize(
