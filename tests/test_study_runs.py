@@ -42,12 +42,21 @@ CAUTION_RUNS = (
 BC_RUNS = ("c8dceef7", "d0bf4546")  # BC alone on seed 5's tracks 6000 and 5000
 # a286f485's trainings flown again with the first members only: eval.members=1 and 3
 MEMBER_RUNS = ("0ec3f55c", "c515918e")
+BETA_NLL_RUNS = ("ce329ffb",)  # and its ensembles retrained with policy.nll_beta=1.0
 
 
 def test_the_study_runs_cited_are_kept_whole():
     """Every kept run has its tables; comparisons.csv wherever the study flew two models (the
     control's run flew one)."""
-    cited = {"16cf23fa", "1f29474f", *HARDER_TRACK_RUNS, *CAUTION_RUNS, *BC_RUNS, *MEMBER_RUNS}
+    cited = {
+        "16cf23fa",
+        "1f29474f",
+        *HARDER_TRACK_RUNS,
+        *CAUTION_RUNS,
+        *BC_RUNS,
+        *MEMBER_RUNS,
+        *BETA_NLL_RUNS,
+    }
     assert cited <= {p.parent.name for p in RUNS}
     for flights in RUNS:
         assert (flights.parent / "table1.csv").is_file()
@@ -167,6 +176,26 @@ def test_the_cautious_study_flew_fa5c217e_s_flights_again_to_the_digit():
                 "(2.5,3.5): 20.98 - 24.88 = -3.90 [-7.78, -0.93], p 0.0015 (60 cells)",
             ),
         ),
+        (
+            "ce329ffb",
+            "BCE-UI5",
+            "a286f485",
+            "BCE-UI5",
+            (
+                "(2,3): 27.05 - 26.77 = +0.28 [-2.60, +2.97], p 0.7773 (60 cells)",
+                "(2.5,3.5): 23.28 - 20.20 = +3.08 [+0.13, +6.70], p 0.0187 (60 cells)",
+            ),
+        ),
+        (
+            "ce329ffb",
+            "BCE-UI5",
+            "a286f485",
+            "BC",
+            (
+                "(2,3): 27.05 - 27.90 = -0.85 [-4.40, +1.85], p 0.4476 (60 cells)",
+                "(2.5,3.5): 23.28 - 24.88 = -1.60 [-5.33, +0.80], p 0.1057 (60 cells)",
+            ),
+        ),
     ],
     ids=[
         "cautious-slow",
@@ -178,6 +207,8 @@ def test_the_cautious_study_flew_fa5c217e_s_flights_again_to_the_digit():
         "one-member-bc",
         "three-members-bc",
         "one-member-one-sample-bc",
+        "beta-nll-1-paper-loss",
+        "beta-nll-1-bc",
     ],
 )
 def test_the_paired_figures_cited_follow_from_the_kept_flights(
@@ -215,6 +246,7 @@ def test_the_ensemble_size_counts_cited_follow_from_the_kept_flights():
         ("c515918e", "BCE-UI5"): (14, 27),
         ("0ec3f55c", "BCE-UI5"): (13, 26),
         ("0ec3f55c", "BCE-UI1"): (14, 27),
+        ("ce329ffb", "BCE-UI5"): (11, 20),
     }
     for (run, model), failed in flown.items():
         gates = gates_by_flight(run, model)
