@@ -60,7 +60,8 @@ def test_flying_policy_by_alias_flies_like_its_run(smoke_models, frames, kind):
 def test_registered_ensemble_flies_its_cautious_variant(smoke_models):
     """params={"cautious": True}: the same command slowed by one factor min(1, max(floor,
     q / e)) on vx, vy and the yaw rate, vz and the stds unchanged, and the command the study's
-    BCE-UI5-cautious path gives; a BC asked for caution refuses."""
+    BCE-UI5-cautious path gives, built at the first such request; a BC asked for caution
+    refuses."""
     cfg = load_config(smoke_models["overrides"])
     with open_dataset(smoke_models["paths"]["policy"], "policy") as file:
         frames = file["images"][:200]  # enough that some pass the 0.9 quantile of disagreement
@@ -69,7 +70,10 @@ def test_registered_ensemble_flies_its_cautious_variant(smoke_models):
         mlflow.set_tracking_uri(smoke_models["uri"])
         model = mlflow.pyfunc.load_model(uri)
         plain = model.predict(frames)
+        variants = model.unwrap_python_model().model.policies
+        assert set(variants) == {False}  # calibrated on the first cautious request only
         cautious = model.predict(frames, params={"cautious": True})
+        assert set(variants) == {False, True}
         run = mlflow.get_run(store.registered_run(uri))
         _, payload = store.load_policy_payload(cfg, "ensemble", LATENT, run.info.run_id)
         encoder = payloads.cmvae_from_payload(

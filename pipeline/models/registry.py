@@ -16,7 +16,9 @@ from __future__ import annotations
 import importlib.metadata
 import json
 import tempfile
+from collections.abc import Callable
 from dataclasses import replace
+from functools import partial
 from pathlib import Path
 from types import SimpleNamespace
 from typing import Any
@@ -31,7 +33,7 @@ from mlflow.tracking import MlflowClient
 from pipeline.data.dataset import images_to_tensor
 from pipeline.data.normalisation import RangeNormaliser, physical_attitude
 from pipeline.models.payloads import build_head, cmvae_from_payload
-from pipeline.models.predictive import ModelSpec, policy_for
+from pipeline.models.predictive import ModelSpec, PredictivePolicy, policy_for
 
 REGISTERED = {
     "cmvae": "drone-racing-cmvae",
@@ -93,9 +95,16 @@ class FlyingPolicy(PythonModel):
         spec = ModelSpec(config["name"], payload["kind"], config["samples"], config["members"])
         commands = RangeNormaliser(**payload["commands_range"])
         head = build_head(payload)
+        self.seed = config["seed"]
         self.policies = {False: policy_for(encoder, head, spec, commands, config)}
+        self.policies[False].reseed(self.seed)
+        self.build_cautious: Callable[[], PredictivePolicy] | None = None
         if "caution" in config and "validation_inputs" in payload:
-            self.policies[True] = policy_for(
+            # Built on the first cautious request: its calibration over the validation frames
+            # (0.4 s at the default scale) is wasted on a load that never asks for it. Each
+            # variant has its own generators, so building it later draws the same samples.
+            self.build_cautious = partial(
+                policy_for,
                 encoder,
                 head,
                 replace(spec, cautious=True),
@@ -103,20 +112,24 @@ class FlyingPolicy(PythonModel):
                 config,
                 validation=payload["validation_inputs"],
             )
-        for policy in self.policies.values():
-            policy.reseed(config["seed"])
+
+    def variant(self, cautious: bool) -> PredictivePolicy:
+        if cautious not in self.policies and cautious and self.build_cautious is not None:
+            self.policies[True] = self.build_cautious()
+            self.policies[True].reseed(self.seed)
+        if cautious not in self.policies:
+            raise ValueError(
+                "this policy has no cautious variant (only an ensemble registered with "
+                "policy.caution has one); predict without params={'cautious': True}"
+            )
+        return self.policies[cautious]
 
     @torch.no_grad()
     def predict(
         self, context, model_input: np.ndarray, params: dict | None = None
     ) -> dict[str, np.ndarray]:
         cautious = bool((params or {}).get("cautious", False))
-        if cautious not in self.policies:
-            raise ValueError(
-                "this policy has no cautious variant (only an ensemble registered with "
-                "policy.caution has one); predict without params={'cautious': True}"
-            )
-        action, total, aleatoric, epistemic, induced = self.policies[cautious](
+        action, total, aleatoric, epistemic, induced = self.variant(cautious)(
             _frames(model_input).movedim(-1, -3)
         )
         return {
