@@ -114,7 +114,8 @@ class FlyingPolicy(PythonModel):
             )
 
     def variant(self, cautious: bool) -> PredictivePolicy:
-        if cautious not in self.policies and cautious and self.build_cautious is not None:
+        """The plain policy, or the cautious one (built and seeded at its first request)."""
+        if cautious not in self.policies and self.build_cautious is not None:
             self.policies[True] = self.build_cautious()
             self.policies[True].reseed(self.seed)
         if cautious not in self.policies:
