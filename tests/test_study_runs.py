@@ -42,7 +42,9 @@ CAUTION_RUNS = (
 BC_RUNS = ("c8dceef7", "d0bf4546")  # BC alone on seed 5's tracks 6000 and 5000
 # a286f485's trainings flown again with the first members only: eval.members=1 and 3
 MEMBER_RUNS = ("0ec3f55c", "c515918e")
-BETA_NLL_RUNS = ("ce329ffb",)  # and its ensembles retrained with policy.nll_beta=1.0
+# the ensembles retrained with policy.nll_beta=1.0 on CM-VAE seeds 5 and 3, and seed 3's
+# paper-loss study beside it (on the rebuild of fa5c217e's store)
+BETA_NLL_RUNS = ("ce329ffb", "1a1e07ff", "dd3a12f2")
 
 
 def test_the_study_runs_cited_are_kept_whole():
@@ -64,19 +66,25 @@ def test_the_study_runs_cited_are_kept_whole():
         assert (flights.parent / "comparisons.csv").is_file() == (len(models) > 1)
 
 
-def test_the_cautious_study_flew_fa5c217e_s_flights_again_to_the_digit():
+@pytest.mark.parametrize(
+    "run, models, count",
+    [("5fcf6940", {"expert", "BC", "BCE-UI5"}, 280), ("dd3a12f2", {"BC", "BCE-UI5"}, 240)],
+    ids=["cautious-study", "rebuilt-store"],
+)
+def test_studies_flown_again_fly_fa5c217e_s_flights_to_the_digit(run, models, count):
     """Study 5fcf6940 retrained fa5c217e's policies (new run keys, the same weights) and flew
-    the expert, BC and BCE-UI5 on the same tracks and seeds: every one of those 280 flights is
-    fa5c217e's, column by column, so the cautious model and its control pair with them."""
+    the expert, BC and BCE-UI5 on the same tracks and seeds; dd3a12f2 flew BC and BCE-UI5 from
+    a store rebuilt from nothing on the same CPU class. Every one of those flights is
+    fa5c217e's, column by column, so the later models pair with them."""
 
     def rows(run: str) -> dict[tuple[str, ...], dict]:
         path = RUNS[0].parents[1] / run / "flights.csv"
         keys = ("model", "seed", "level", "track", "trial")
         return {tuple(r[k] for k in keys): r for r in csv.DictReader(path.open())}
 
-    again, before = rows("5fcf6940"), rows("fa5c217e")
-    flown_again = {k: r for k, r in again.items() if k[0] in {"expert", "BC", "BCE-UI5"}}
-    assert len(flown_again) == 280
+    again, before = rows(run), rows("fa5c217e")
+    flown_again = {k: r for k, r in again.items() if k[0] in models}
+    assert len(flown_again) == count
     for key, row in flown_again.items():
         assert {c: v for c, v in row.items() if c != "node"} == {
             c: v for c, v in before[key].items() if c != "node"
@@ -196,6 +204,26 @@ def test_the_cautious_study_flew_fa5c217e_s_flights_again_to_the_digit():
                 "(2.5,3.5): 23.28 - 24.88 = -1.60 [-5.33, +0.80], p 0.1057 (60 cells)",
             ),
         ),
+        (
+            "1a1e07ff",
+            "BCE-UI5",
+            "dd3a12f2",
+            "BCE-UI5",
+            (
+                "(2,3): 27.85 - 27.62 = +0.23 [-0.87, +1.40], p 0.6196 (60 cells)",
+                "(2.5,3.5): 23.93 - 22.38 = +1.55 [-1.83, +5.47], p 0.1422 (60 cells)",
+            ),
+        ),
+        (
+            "1a1e07ff",
+            "BCE-UI5",
+            "dd3a12f2",
+            "BC",
+            (
+                "(2,3): 27.85 - 28.50 = -0.65 [-3.40, +1.13], p 0.3692 (60 cells)",
+                "(2.5,3.5): 23.93 - 23.18 = +0.75 [-0.53, +3.20], p 0.2004 (60 cells)",
+            ),
+        ),
     ],
     ids=[
         "cautious-slow",
@@ -209,6 +237,8 @@ def test_the_cautious_study_flew_fa5c217e_s_flights_again_to_the_digit():
         "one-member-one-sample-bc",
         "beta-nll-1-paper-loss",
         "beta-nll-1-bc",
+        "seed-3-beta-nll-1-paper-loss",
+        "seed-3-beta-nll-1-bc",
     ],
 )
 def test_the_paired_figures_cited_follow_from_the_kept_flights(
@@ -256,6 +286,75 @@ def test_the_ensemble_size_counts_cited_follow_from_the_kept_flights():
         fewer = gates_by_flight(run, "BCE-UI5")
         assert fewer.keys() == five.keys()
         assert sum(fewer[k] == five[k] for k in five) == same
+
+
+def test_the_seed_3_beta_nll_counts_cited_follow_from_the_kept_flights():
+    """docs/studies.md's "beta-NLL at beta = 1 on a second CM-VAE training": failed flights of
+    60 per level, and the 107 of 120 paired flights where beta = 1 passes as many gates as the
+    paper's loss."""
+    for (run, model), failed in {
+        ("dd3a12f2", "BC"): (9, 21),
+        ("dd3a12f2", "BCE-UI5"): (10, 22),
+        ("1a1e07ff", "BCE-UI5"): (10, 19),
+    }.items():
+        gates = gates_by_flight(run, model)
+        assert len(gates) == 120
+        assert tuple(sum(g < 32 for k, g in gates.items() if k[1] == lv) for lv in "01") == failed
+    beta, paper = gates_by_flight("1a1e07ff", "BCE-UI5"), gates_by_flight("dd3a12f2", "BCE-UI5")
+    assert beta.keys() == paper.keys()
+    assert sum(beta[k] == paper[k] for k in beta) == 107
+
+
+BETA_NLL_PAIRS = ["1a1e07ff,dd3a12f2", "ce329ffb,a286f485"]  # beta = 1, the paper's loss
+
+
+@pytest.mark.parametrize(
+    "model_b, runs, lines",
+    [
+        (
+            "BCE-UI5",
+            BETA_NLL_PAIRS,
+            (
+                "(2,3) pooled: 27.45 - 27.19 = +0.26 [-1.46, +1.92], p 0.6426 (120 cells), "
+                "p 0.5938 by training (2 of 6 below zero)",
+                "(2.5,3.5) pooled: 23.61 - 21.29 = +2.32 [-0.50, +5.60], p 0.0045 (120 cells), "
+                "p 0.0312 by training (0 of 6 below zero)",
+            ),
+        ),
+        (
+            "BC",
+            BETA_NLL_PAIRS,
+            (
+                "(2,3) pooled: 27.45 - 28.20 = -0.75 [-3.66, +1.20], p 0.2269 (120 cells), "
+                "p 0.1250 by training (5 of 6 below zero)",
+                "(2.5,3.5) pooled: 23.61 - 24.03 = -0.43 [-3.80, +1.83], p 0.4511 (120 cells), "
+                "p 0.6250 by training (3 of 6 below zero)",
+            ),
+        ),
+        (
+            "BC",
+            ["dd3a12f2", "a286f485"],
+            (
+                "(2,3) pooled: 27.19 - 28.20 = -1.01 [-3.77, +0.86], p 0.0787 (120 cells), "
+                "p 0.0312 by training (6 of 6 below zero)",
+                "(2.5,3.5) pooled: 21.29 - 24.03 = -2.74 [-7.18, +0.65], p 0.0005 (120 cells), "
+                "p 0.0312 by training (6 of 6 below zero)",
+            ),
+        ),
+    ],
+    ids=["beta-nll-1-paper-loss", "beta-nll-1-bc", "paper-loss-bc"],
+)
+def test_the_beta_nll_pools_over_cm_vaes_cited_follow_from_the_kept_flights(
+    model_b, runs, lines, capsys
+):
+    """docs/studies.md's BCE-UI5 with beta = 1 pooled over CM-VAE seeds 3 and 5: `A,B` pairs
+    each beta = 1 study with the paper-loss study it flew beside, on the same tracks and
+    trainings' seeds; the paper-loss ensembles against BC over the same two."""
+    sources = [",".join(kept_flights(run) for run in pair.split(",")) for pair in runs]
+    analysis_script("paired_studies").pooled("BCE-UI5", model_b, sources)
+    printed = capsys.readouterr().out
+    for line in lines:
+        assert line in printed
 
 
 @pytest.mark.parametrize(

@@ -9,7 +9,7 @@ of a flights.csv such as those kept under docs/study-runs/), checks that the fli
 same ones (track and episode seeds), and prints differences per level with the study's own
 two-way bootstrap interval and sign-flip p-value (`pipeline.stats`).
 
-Two uses:
+Three uses:
 - `RUN_A MODEL_A RUN_B MODEL_B`: MODEL_A of one run against MODEL_B of another (a lever in its
   own study against the default);
 - `--pool MODEL_A MODEL_B RUN [RUN ...]`: MODEL_A - MODEL_B within each run (its own
@@ -18,7 +18,9 @@ Two uses:
   each run's policy seeds, with the tracks crossed; `stats.nested_bootstrap_means`), so the
   spread between CM-VAE trainings widens it; p is the sign-flip test over every cell, then
   over whole policy trainings (each training's mean over the tracks), which does not take a
-  training's cells as independent.
+  training's cells as independent. A RUN may be two joined by `,` (`RUN_A,RUN_B`): MODEL_A of
+  the first against MODEL_B of the second, to pool a lever flown in its own study against the
+  default over several CM-VAE trainings.
 - `--laps REFERENCE RUN`: how much slower each model of a run flies than REFERENCE, its total
   lap time over REFERENCE's on the flights both finished (the same seed, level, track and
   trial), as the cautious model and its matched-speed control are compared.
@@ -26,7 +28,7 @@ A RUN may be several joined by `+` (`5fcf6940+0072ada1`: a study and its control
 run of its own on the same tracks), read as one.
 
 Usage: .venv/bin/python docs/analysis/paired_studies.py RUN_A MODEL_A RUN_B MODEL_B
-       .venv/bin/python docs/analysis/paired_studies.py --pool MODEL_A MODEL_B RUN [RUN ...]
+       .venv/bin/python docs/analysis/paired_studies.py --pool MODEL_A MODEL_B RUN[,RUN_B] ...
        .venv/bin/python docs/analysis/paired_studies.py --laps REFERENCE RUN
 """
 
@@ -115,8 +117,9 @@ def paired_cells(
 
 def run_name(source: str) -> str:
     """A run id as given, a kept flights.csv by its folder (docs/study-runs/<run>/)."""
-    if "+" in source:
-        return "+".join(run_name(part) for part in source.split("+"))
+    for joint in (",", "+"):
+        if joint in source:
+            return joint.join(run_name(part) for part in source.split(joint))
     return Path(source).parent.name if Path(source).is_file() else source[:8]
 
 
@@ -145,8 +148,14 @@ def main(run_a: str, model_a: str, run_b: str, model_b: str) -> None:
 
 def pooled(model_a: str, model_b: str, sources: list[str]) -> None:
     """MODEL_A - MODEL_B in each run, then over the runs (same tracks), each weighing the same."""
-    read = [(s, read_rows(s)) for s in sources]
-    runs = [(flights(s, model_a, rows), flights(s, model_b, rows)) for s, rows in read]
+    runs = []
+    for source in sources:
+        source_a, _, source_b = source.partition(",")
+        rows_a = read_rows(source_a)
+        rows_b = read_rows(source_b) if source_b else rows_a
+        runs.append(
+            (flights(source_a, model_a, rows_a), flights(source_b or source_a, model_b, rows_b))
+        )
     levels = common_levels(*(by_level for run in runs for by_level in run))
     print(f"{model_a} - {model_b}, gates of 32, paired cells, {len(sources)} runs")
     for level in levels:
