@@ -45,6 +45,8 @@ MEMBER_RUNS = ("0ec3f55c", "c515918e")
 # the ensembles retrained with policy.nll_beta=1.0 on CM-VAE seeds 5 and 3, and seed 3's
 # paper-loss study beside it (on the rebuild of fa5c217e's store)
 BETA_NLL_RUNS = ("ce329ffb", "1a1e07ff", "dd3a12f2")
+# the cautious model and its control on those beta = 1 ensembles, CM-VAE seeds 5 and 3
+BETA_NLL_CAUTION_RUNS = ("6f6d9d1f", "67da852a")
 
 
 def test_the_study_runs_cited_are_kept_whole():
@@ -58,6 +60,7 @@ def test_the_study_runs_cited_are_kept_whole():
         *BC_RUNS,
         *MEMBER_RUNS,
         *BETA_NLL_RUNS,
+        *BETA_NLL_CAUTION_RUNS,
     }
     assert cited <= {p.parent.name for p in RUNS}
     for flights in RUNS:
@@ -290,12 +293,16 @@ def test_the_ensemble_size_counts_cited_follow_from_the_kept_flights():
 
 def test_the_seed_3_beta_nll_counts_cited_follow_from_the_kept_flights():
     """docs/studies.md's "beta-NLL at beta = 1 on a second CM-VAE training": failed flights of
-    60 per level, and the 107 of 120 paired flights where beta = 1 passes as many gates as the
-    paper's loss."""
+    60 per level (the cautious model and its control on both trainings too), and the 107 of
+    120 paired flights where beta = 1 passes as many gates as the paper's loss."""
     for (run, model), failed in {
         ("dd3a12f2", "BC"): (9, 21),
         ("dd3a12f2", "BCE-UI5"): (10, 22),
         ("1a1e07ff", "BCE-UI5"): (10, 19),
+        ("6f6d9d1f", "BCE-UI5-cautious"): (8, 22),
+        ("6f6d9d1f", "BCE-UI5-slow"): (11, 19),
+        ("67da852a", "BCE-UI5-cautious"): (5, 19),
+        ("67da852a", "BCE-UI5-slow"): (9, 14),
     }.items():
         gates = gates_by_flight(run, model)
         assert len(gates) == 120
@@ -306,6 +313,18 @@ def test_the_seed_3_beta_nll_counts_cited_follow_from_the_kept_flights():
 
 
 BETA_NLL_PAIRS = ["1a1e07ff,dd3a12f2", "ce329ffb,a286f485"]  # beta = 1, the paper's loss
+CAUTIOUS_BETA = ("6f6d9d1f", "67da852a")  # seeds 5 and 3
+
+
+def beside(runs: tuple[str, ...], *others: str) -> list[str]:
+    """`RUN,OTHER` pairs: each cautious beta = 1 run with the run it is paired against."""
+    return [f"{run},{other}" for run, other in zip(runs, others)]
+
+
+def kept_pair(pair: str) -> str:
+    """The paired_studies source of a cross-run pair of kept runs: "A,B" -> their flights.csv
+    paths joined by `,`."""
+    return ",".join(kept_flights(run) for run in pair.split(","))
 
 
 @pytest.mark.parametrize(
@@ -350,8 +369,83 @@ def test_the_beta_nll_pools_over_cm_vaes_cited_follow_from_the_kept_flights(
     """docs/studies.md's BCE-UI5 with beta = 1 pooled over CM-VAE seeds 3 and 5: `A,B` pairs
     each beta = 1 study with the paper-loss study it flew beside, on the same tracks and
     trainings' seeds; the paper-loss ensembles against BC over the same two."""
-    sources = [",".join(kept_flights(run) for run in pair.split(",")) for pair in runs]
+    sources = [kept_pair(pair) for pair in runs]
     analysis_script("paired_studies").pooled("BCE-UI5", model_b, sources)
+    printed = capsys.readouterr().out
+    for line in lines:
+        assert line in printed
+
+
+@pytest.mark.parametrize(
+    "model_a, model_b, runs, lines",
+    [
+        (
+            "BCE-UI5-cautious",
+            "BC",
+            beside(CAUTIOUS_BETA, "a286f485", "dd3a12f2"),
+            (
+                "(2,3) pooled: 29.38 - 28.20 = +1.18 [-0.48, +3.84], p 0.0227 (120 cells), "
+                "p 0.0312 by training (0 of 6 below zero)",
+                "(2.5,3.5) pooled: 23.67 - 24.03 = -0.37 [-2.78, +1.45], p 0.4951 (120 cells), "
+                "p 0.5312 by training (3 of 6 below zero)",
+            ),
+        ),
+        (
+            "BCE-UI5-cautious",
+            "BCE-UI5",
+            beside(CAUTIOUS_BETA, "ce329ffb", "1a1e07ff"),
+            (
+                "(2,3) pooled: 29.38 - 27.45 = +1.93 [-0.93, +5.80], p 0.0180 (120 cells), "
+                "p 0.0312 by training (0 of 6 below zero)",
+                "(2.5,3.5) pooled: 23.67 - 23.61 = +0.06 [-1.91, +2.25], p 0.9478 (120 cells), "
+                "p 0.9375 by training (3 of 6 below zero)",
+            ),
+        ),
+        (
+            "BCE-UI5-cautious",
+            "BCE-UI5-slow",
+            list(CAUTIOUS_BETA),
+            (
+                "(2,3) 67da852a: 30.43 - 28.30 = +2.13 [-0.53, +6.00], p 0.0422 (60 cells)",
+                "(2,3) pooled: 29.38 - 28.45 = +0.93 [-1.90, +4.48], p 0.1760 (120 cells), "
+                "p 0.2500 by training (2 of 6 below zero)",
+                "(2.5,3.5) pooled: 23.67 - 24.61 = -0.94 [-3.58, +1.45], p 0.1345 (120 cells), "
+                "p 0.0625 by training (5 of 6 below zero)",
+            ),
+        ),
+        (
+            "BCE-UI5-slow",
+            "BC",
+            beside(CAUTIOUS_BETA, "a286f485", "dd3a12f2"),
+            (
+                "(2,3) pooled: 28.45 - 28.20 = +0.25 [-1.65, +2.10], p 0.6591 (120 cells), "
+                "p 0.6250 by training (2 of 6 below zero)",
+                "(2.5,3.5) pooled: 24.61 - 24.03 = +0.57 [-2.80, +4.35], p 0.3759 (120 cells), "
+                "p 0.5312 by training (3 of 6 below zero)",
+            ),
+        ),
+        (
+            "BCE-UI5-cautious",
+            "BCE-UI5-cautious",
+            beside(CAUTIOUS_BETA, "a286f485", "5fcf6940"),
+            (
+                "(2,3) pooled: 29.38 - 29.88 = -0.49 [-2.83, +1.40], p 0.4041 (120 cells), "
+                "p 0.6875 by training (2 of 6 below zero)",
+                "(2.5,3.5) pooled: 23.67 - 22.51 = +1.16 [-1.04, +4.08], p 0.0907 (120 cells), "
+                "p 0.0938 by training (1 of 6 below zero)",
+            ),
+        ),
+    ],
+    ids=["cautious-bc", "cautious-ensemble", "cautious-control", "control-bc", "cautious-loss"],
+)
+def test_the_cautious_beta_nll_pools_cited_follow_from_the_kept_flights(
+    model_a, model_b, runs, lines, capsys
+):
+    """docs/studies.md's cautious model and its control on the beta = 1 ensembles of CM-VAE
+    seeds 5 and 3, pooled: against BC, the beta = 1 BCE-UI5, each other and the cautious model
+    on the paper's loss, each from the run it flew beside on the same tracks and seeds."""
+    sources = [kept_pair(pair) for pair in runs]
+    analysis_script("paired_studies").pooled(model_a, model_b, sources)
     printed = capsys.readouterr().out
     for line in lines:
         assert line in printed
@@ -465,6 +559,8 @@ def test_the_cautious_pools_over_cm_vaes_cited_follow_from_the_kept_flights(
         ("b3131dc2", "1.048 over 54", "1.051 over 55"),
         ("0e90c006", "1.049 over 48", "1.052 over 48"),
         ("a286f485", "1.040 over 74", "1.051 over 69"),
+        ("ce329ffb+6f6d9d1f", "1.035 over 83", "1.051 over 86"),
+        ("1a1e07ff+67da852a", "1.042 over 89", "1.051 over 91"),
     ],
 )
 def test_the_lap_ratios_cited_follow_from_the_kept_flights(run, cautious, control, capsys):
