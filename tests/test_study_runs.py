@@ -269,6 +269,15 @@ def gates_by_flight(run: str, model: str) -> dict[tuple[str, ...], int]:
     }
 
 
+def failed_per_level(run: str, model: str) -> tuple[int, int]:
+    """Flights of a model in a kept harder-track run (3 trainings x 20 tracks x 2 levels) that
+    did not pass all 32 gates, at (2,3) and (2.5,3.5)."""
+    gates = gates_by_flight(run, model)
+    assert len(gates) == 120
+    first, second = (sum(g < 32 for k, g in gates.items() if k[1] == lv) for lv in "01")
+    return first, second
+
+
 def test_the_ensemble_size_counts_cited_follow_from_the_kept_flights():
     """docs/studies.md's "How many members": failed flights of 60 per level, and how many of
     the 120 paired flights pass as many gates with fewer members as with five."""
@@ -282,9 +291,7 @@ def test_the_ensemble_size_counts_cited_follow_from_the_kept_flights():
         ("ce329ffb", "BCE-UI5"): (11, 20),
     }
     for (run, model), failed in flown.items():
-        gates = gates_by_flight(run, model)
-        assert len(gates) == 120
-        assert tuple(sum(g < 32 for k, g in gates.items() if k[1] == lv) for lv in "01") == failed
+        assert failed_per_level(run, model) == failed
     for run, same in (("0ec3f55c", 101), ("c515918e", 104)):
         fewer = gates_by_flight(run, "BCE-UI5")
         assert fewer.keys() == five.keys()
@@ -304,9 +311,7 @@ def test_the_seed_3_beta_nll_counts_cited_follow_from_the_kept_flights():
         ("67da852a", "BCE-UI5-cautious"): (5, 19),
         ("67da852a", "BCE-UI5-slow"): (9, 14),
     }.items():
-        gates = gates_by_flight(run, model)
-        assert len(gates) == 120
-        assert tuple(sum(g < 32 for k, g in gates.items() if k[1] == lv) for lv in "01") == failed
+        assert failed_per_level(run, model) == failed
     beta, paper = gates_by_flight("1a1e07ff", "BCE-UI5"), gates_by_flight("dd3a12f2", "BCE-UI5")
     assert beta.keys() == paper.keys()
     assert sum(beta[k] == paper[k] for k in beta) == 107
