@@ -333,55 +333,6 @@ def kept_pair(pair: str) -> str:
 
 
 @pytest.mark.parametrize(
-    "model_b, runs, lines",
-    [
-        (
-            "BCE-UI5",
-            BETA_NLL_PAIRS,
-            (
-                "(2,3) pooled: 27.45 - 27.19 = +0.26 [-1.46, +1.92], p 0.6426 (120 cells), "
-                "p 0.5938 by training (2 of 6 below zero)",
-                "(2.5,3.5) pooled: 23.61 - 21.29 = +2.32 [-0.50, +5.60], p 0.0045 (120 cells), "
-                "p 0.0312 by training (0 of 6 below zero)",
-            ),
-        ),
-        (
-            "BC",
-            BETA_NLL_PAIRS,
-            (
-                "(2,3) pooled: 27.45 - 28.20 = -0.75 [-3.66, +1.20], p 0.2269 (120 cells), "
-                "p 0.1250 by training (5 of 6 below zero)",
-                "(2.5,3.5) pooled: 23.61 - 24.03 = -0.43 [-3.80, +1.83], p 0.4511 (120 cells), "
-                "p 0.6250 by training (3 of 6 below zero)",
-            ),
-        ),
-        (
-            "BC",
-            ["dd3a12f2", "a286f485"],
-            (
-                "(2,3) pooled: 27.19 - 28.20 = -1.01 [-3.77, +0.86], p 0.0787 (120 cells), "
-                "p 0.0312 by training (6 of 6 below zero)",
-                "(2.5,3.5) pooled: 21.29 - 24.03 = -2.74 [-7.18, +0.65], p 0.0005 (120 cells), "
-                "p 0.0312 by training (6 of 6 below zero)",
-            ),
-        ),
-    ],
-    ids=["beta-nll-1-paper-loss", "beta-nll-1-bc", "paper-loss-bc"],
-)
-def test_the_beta_nll_pools_over_cm_vaes_cited_follow_from_the_kept_flights(
-    model_b, runs, lines, capsys
-):
-    """docs/studies.md's BCE-UI5 with beta = 1 pooled over CM-VAE seeds 3 and 5: `A,B` pairs
-    each beta = 1 study with the paper-loss study it flew beside, on the same tracks and
-    trainings' seeds; the paper-loss ensembles against BC over the same two."""
-    sources = [kept_pair(pair) for pair in runs]
-    analysis_script("paired_studies").pooled("BCE-UI5", model_b, sources)
-    printed = capsys.readouterr().out
-    for line in lines:
-        assert line in printed
-
-
-@pytest.mark.parametrize(
     "model_a, model_b, runs, lines",
     [
         (
@@ -440,15 +391,62 @@ def test_the_beta_nll_pools_over_cm_vaes_cited_follow_from_the_kept_flights(
                 "p 0.0938 by training (1 of 6 below zero)",
             ),
         ),
+        (
+            "BCE-UI5",
+            "BCE-UI5",
+            BETA_NLL_PAIRS,
+            (
+                "BCE-UI5",
+                "(2,3) pooled: 27.45 - 27.19 = +0.26 [-1.46, +1.92], p 0.6426 (120 cells), "
+                "p 0.5938 by training (2 of 6 below zero)",
+                "(2.5,3.5) pooled: 23.61 - 21.29 = +2.32 [-0.50, +5.60], p 0.0045 (120 cells), "
+                "p 0.0312 by training (0 of 6 below zero)",
+            ),
+        ),
+        (
+            "BCE-UI5",
+            "BC",
+            BETA_NLL_PAIRS,
+            (
+                "BCE-UI5",
+                "(2,3) pooled: 27.45 - 28.20 = -0.75 [-3.66, +1.20], p 0.2269 (120 cells), "
+                "p 0.1250 by training (5 of 6 below zero)",
+                "(2.5,3.5) pooled: 23.61 - 24.03 = -0.43 [-3.80, +1.83], p 0.4511 (120 cells), "
+                "p 0.6250 by training (3 of 6 below zero)",
+            ),
+        ),
+        (
+            "BCE-UI5",
+            "BC",
+            ["dd3a12f2", "a286f485"],
+            (
+                "BCE-UI5",
+                "(2,3) pooled: 27.19 - 28.20 = -1.01 [-3.77, +0.86], p 0.0787 (120 cells), "
+                "p 0.0312 by training (6 of 6 below zero)",
+                "(2.5,3.5) pooled: 21.29 - 24.03 = -2.74 [-7.18, +0.65], p 0.0005 (120 cells), "
+                "p 0.0312 by training (6 of 6 below zero)",
+            ),
+        ),
     ],
-    ids=["cautious-bc", "cautious-ensemble", "cautious-control", "control-bc", "cautious-loss"],
+    ids=[
+        "beta-nll-1-paper-loss",
+        "beta-nll-1-bc",
+        "paper-loss-bc",
+        "cautious-bc",
+        "cautious-ensemble",
+        "cautious-control",
+        "control-bc",
+        "cautious-loss",
+    ],
 )
-def test_the_cautious_beta_nll_pools_cited_follow_from_the_kept_flights(
+def test_the_beta_nll_pools_over_cm_vaes_cited_follow_from_the_kept_flights(
     model_a, model_b, runs, lines, capsys
 ):
-    """docs/studies.md's cautious model and its control on the beta = 1 ensembles of CM-VAE
-    seeds 5 and 3, pooled: against BC, the beta = 1 BCE-UI5, each other and the cautious model
-    on the paper's loss, each from the run it flew beside on the same tracks and seeds."""
+    """docs/studies.md's beta = 1 studies pooled over CM-VAE seeds 3 and 5, `A,B` pairing each
+    with the study it flew beside on the same tracks and trainings' seeds: BCE-UI5 against the
+    paper's loss and BC (and the paper's loss against BC over the same two); the cautious model
+    and its control against BC, the beta = 1 BCE-UI5, each other and the cautious model on the
+    paper's loss."""
     sources = [kept_pair(pair) for pair in runs]
     analysis_script("paired_studies").pooled(model_a, model_b, sources)
     printed = capsys.readouterr().out
