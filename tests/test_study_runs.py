@@ -47,6 +47,8 @@ MEMBER_RUNS = ("0ec3f55c", "c515918e")
 BETA_NLL_RUNS = ("ce329ffb", "1a1e07ff", "dd3a12f2")
 # the cautious model and its control on those beta = 1 ensembles, CM-VAE seeds 5 and 3
 BETA_NLL_CAUTION_RUNS = ("6f6d9d1f", "67da852a")
+# CM-VAE seed 6 (0173b830): the paper's loss and BC, beta = 1, the cautious model and control
+SEED_6 = {"paper": "6b06b5ae", "beta": "ef02df46", "cautious": "f55b14a0"}
 
 
 def test_the_study_runs_cited_are_kept_whole():
@@ -61,6 +63,7 @@ def test_the_study_runs_cited_are_kept_whole():
         *MEMBER_RUNS,
         *BETA_NLL_RUNS,
         *BETA_NLL_CAUTION_RUNS,
+        *SEED_6.values(),
     }
     assert cited <= {p.parent.name for p in RUNS}
     for flights in RUNS:
@@ -227,6 +230,56 @@ def test_studies_flown_again_fly_fa5c217e_s_flights_to_the_digit(run, models, co
                 "(2.5,3.5): 23.93 - 23.18 = +0.75 [-0.53, +3.20], p 0.2004 (60 cells)",
             ),
         ),
+        (
+            "ef02df46",
+            "BCE-UI5",
+            "6b06b5ae",
+            "BCE-UI5",
+            (
+                "(2,3): 26.07 - 22.50 = +3.57 [+0.43, +7.32], p 0.0027 (60 cells)",
+                "(2.5,3.5): 21.67 - 19.27 = +2.40 [-1.75, +6.60], p 0.0560 (60 cells)",
+            ),
+        ),
+        (
+            "ef02df46",
+            "BCE-UI5",
+            "6b06b5ae",
+            "BC",
+            (
+                "(2,3): 26.07 - 30.08 = -4.02 [-8.30, -0.57], p 0.0007 (60 cells)",
+                "(2.5,3.5): 21.67 - 23.53 = -1.87 [-5.00, +0.27], p 0.0290 (60 cells)",
+            ),
+        ),
+        (
+            "f55b14a0",
+            "BCE-UI5-cautious",
+            "6b06b5ae",
+            "BC",
+            (
+                "(2,3): 28.20 - 30.08 = -1.88 [-5.63, +1.10], p 0.0542 (60 cells)",
+                "(2.5,3.5): 22.67 - 23.53 = -0.87 [-3.23, +1.57], p 0.3029 (60 cells)",
+            ),
+        ),
+        (
+            "f55b14a0",
+            "BCE-UI5-cautious",
+            "ef02df46",
+            "BCE-UI5",
+            (
+                "(2,3): 28.20 - 26.07 = +2.13 [-0.58, +5.40], p 0.0685 (60 cells)",
+                "(2.5,3.5): 22.67 - 21.67 = +1.00 [-1.63, +3.83], p 0.2817 (60 cells)",
+            ),
+        ),
+        (
+            "f55b14a0",
+            "BCE-UI5-slow",
+            "6b06b5ae",
+            "BC",
+            (
+                "(2,3): 26.37 - 30.08 = -3.72 [-7.48, -0.65], p 0.0010 (60 cells)",
+                "(2.5,3.5): 21.38 - 23.53 = -2.15 [-6.68, +2.00], p 0.0935 (60 cells)",
+            ),
+        ),
     ],
     ids=[
         "cautious-slow",
@@ -242,6 +295,11 @@ def test_studies_flown_again_fly_fa5c217e_s_flights_to_the_digit(run, models, co
         "beta-nll-1-bc",
         "seed-3-beta-nll-1-paper-loss",
         "seed-3-beta-nll-1-bc",
+        "seed-6-beta-nll-1-paper-loss",
+        "seed-6-beta-nll-1-bc",
+        "seed-6-cautious-bc",
+        "seed-6-cautious-ensemble",
+        "seed-6-control-bc",
     ],
 )
 def test_the_paired_figures_cited_follow_from_the_kept_flights(
@@ -298,10 +356,10 @@ def test_the_ensemble_size_counts_cited_follow_from_the_kept_flights():
         assert sum(fewer[k] == five[k] for k in five) == same
 
 
-def test_the_seed_3_beta_nll_counts_cited_follow_from_the_kept_flights():
-    """docs/studies.md's "beta-NLL at beta = 1 on a second CM-VAE training": failed flights of
-    60 per level (the cautious model and its control on both trainings too), and the 107 of
-    120 paired flights where beta = 1 passes as many gates as the paper's loss."""
+def test_the_beta_nll_counts_cited_follow_from_the_kept_flights():
+    """docs/studies.md's "beta-NLL at beta = 1 on a second CM-VAE training" and "A third CM-VAE
+    training": failed flights of 60 per level (the cautious model and its control too), and the
+    107 of 120 paired flights where beta = 1 passes as many gates as the paper's loss on seed 3."""
     for (run, model), failed in {
         ("dd3a12f2", "BC"): (9, 21),
         ("dd3a12f2", "BCE-UI5"): (10, 22),
@@ -310,6 +368,11 @@ def test_the_seed_3_beta_nll_counts_cited_follow_from_the_kept_flights():
         ("6f6d9d1f", "BCE-UI5-slow"): (11, 19),
         ("67da852a", "BCE-UI5-cautious"): (5, 19),
         ("67da852a", "BCE-UI5-slow"): (9, 14),
+        (SEED_6["paper"], "BC"): (5, 19),
+        (SEED_6["paper"], "BCE-UI5"): (21, 31),
+        (SEED_6["beta"], "BCE-UI5"): (15, 25),
+        (SEED_6["cautious"], "BCE-UI5-cautious"): (10, 23),
+        (SEED_6["cautious"], "BCE-UI5-slow"): (14, 25),
     }.items():
         assert failed_per_level(run, model) == failed
     beta, paper = gates_by_flight("1a1e07ff", "BCE-UI5"), gates_by_flight("dd3a12f2", "BCE-UI5")
@@ -317,8 +380,24 @@ def test_the_seed_3_beta_nll_counts_cited_follow_from_the_kept_flights():
     assert sum(beta[k] == paper[k] for k in beta) == 107
 
 
+def per_training_differences(a: dict, b: dict, level: str) -> list[float]:
+    """Mean gates of a minus b in each policy training (the seed index) at one level, over the
+    paired flights of two gates_by_flight maps."""
+    seeds = sorted({k[0] for k in a})
+    return [round(sum(a[k] - b[k] for k in a if k[:2] == (s, level)) / 20, 2) for s in seeds]
+
+
+def test_the_seed_6_per_training_differences_cited_follow_from_the_kept_flights():
+    """docs/studies.md's "A third CM-VAE training": the paper's loss 6.15-9.65 gates below BC
+    at (2,3) in each policy training, and beta = 1 +1.9 to +4.8 / +0.6 to +4.75 above it."""
+    bc, paper = (gates_by_flight(SEED_6["paper"], m) for m in ("BC", "BCE-UI5"))
+    beta = gates_by_flight(SEED_6["beta"], "BCE-UI5")
+    assert per_training_differences(paper, bc, "0") == [-9.65, -6.95, -6.15]
+    assert per_training_differences(beta, paper, "0") == [4.0, 1.9, 4.8]
+    assert per_training_differences(beta, paper, "1") == [4.75, 0.6, 1.85]
+
+
 BETA_NLL_PAIRS = ["1a1e07ff,dd3a12f2", "ce329ffb,a286f485"]  # beta = 1, the paper's loss
-CAUTIOUS_BETA = ("6f6d9d1f", "67da852a")  # seeds 5 and 3
 
 
 def beside(runs: tuple[str, ...], *others: str) -> list[str]:
@@ -328,125 +407,228 @@ def beside(runs: tuple[str, ...], *others: str) -> list[str]:
 
 def kept_pair(pair: str) -> str:
     """The paired_studies source of a cross-run pair of kept runs: "A,B" -> their flights.csv
-    paths joined by `,`."""
+    paths joined by `,` (a lone run stands for itself)."""
     return ",".join(kept_flights(run) for run in pair.split(","))
+
+
+def pooled_lines(first: str, second: str) -> tuple[str, str]:
+    """The two pooled lines paired_studies prints, "(2,3) pooled: ..." and "(2.5,3.5) ...",
+    from the text after each level's label."""
+    return f"(2,3) pooled: {first}", f"(2.5,3.5) pooled: {second}"
 
 
 @pytest.mark.parametrize(
     "model_a, model_b, runs, lines",
     [
-        (
+        pytest.param(
             "BCE-UI5-cautious",
             "BC",
-            beside(CAUTIOUS_BETA, "a286f485", "dd3a12f2"),
-            (
-                "(2,3) pooled: 29.38 - 28.20 = +1.18 [-0.48, +3.84], p 0.0227 (120 cells), "
+            beside(BETA_NLL_CAUTION_RUNS, "a286f485", "dd3a12f2"),
+            pooled_lines(
+                "29.38 - 28.20 = +1.18 [-0.48, +3.84], p 0.0227 (120 cells), "
                 "p 0.0312 by training (0 of 6 below zero)",
-                "(2.5,3.5) pooled: 23.67 - 24.03 = -0.37 [-2.78, +1.45], p 0.4951 (120 cells), "
+                "23.67 - 24.03 = -0.37 [-2.78, +1.45], p 0.4951 (120 cells), "
                 "p 0.5312 by training (3 of 6 below zero)",
             ),
+            id="cautious-bc",
         ),
-        (
+        pytest.param(
             "BCE-UI5-cautious",
             "BCE-UI5",
-            beside(CAUTIOUS_BETA, "ce329ffb", "1a1e07ff"),
-            (
-                "(2,3) pooled: 29.38 - 27.45 = +1.93 [-0.93, +5.80], p 0.0180 (120 cells), "
+            beside(BETA_NLL_CAUTION_RUNS, "ce329ffb", "1a1e07ff"),
+            pooled_lines(
+                "29.38 - 27.45 = +1.93 [-0.93, +5.80], p 0.0180 (120 cells), "
                 "p 0.0312 by training (0 of 6 below zero)",
-                "(2.5,3.5) pooled: 23.67 - 23.61 = +0.06 [-1.91, +2.25], p 0.9478 (120 cells), "
+                "23.67 - 23.61 = +0.06 [-1.91, +2.25], p 0.9478 (120 cells), "
                 "p 0.9375 by training (3 of 6 below zero)",
             ),
+            id="cautious-ensemble",
         ),
-        (
+        pytest.param(
             "BCE-UI5-cautious",
             "BCE-UI5-slow",
-            list(CAUTIOUS_BETA),
+            list(BETA_NLL_CAUTION_RUNS),
             (
                 "(2,3) 67da852a: 30.43 - 28.30 = +2.13 [-0.53, +6.00], p 0.0422 (60 cells)",
-                "(2,3) pooled: 29.38 - 28.45 = +0.93 [-1.90, +4.48], p 0.1760 (120 cells), "
-                "p 0.2500 by training (2 of 6 below zero)",
-                "(2.5,3.5) pooled: 23.67 - 24.61 = -0.94 [-3.58, +1.45], p 0.1345 (120 cells), "
-                "p 0.0625 by training (5 of 6 below zero)",
+                *pooled_lines(
+                    "29.38 - 28.45 = +0.93 [-1.90, +4.48], p 0.1760 (120 cells), "
+                    "p 0.2500 by training (2 of 6 below zero)",
+                    "23.67 - 24.61 = -0.94 [-3.58, +1.45], p 0.1345 (120 cells), "
+                    "p 0.0625 by training (5 of 6 below zero)",
+                ),
             ),
+            id="cautious-control",
         ),
-        (
+        pytest.param(
             "BCE-UI5-slow",
             "BC",
-            beside(CAUTIOUS_BETA, "a286f485", "dd3a12f2"),
-            (
-                "(2,3) pooled: 28.45 - 28.20 = +0.25 [-1.65, +2.10], p 0.6591 (120 cells), "
+            beside(BETA_NLL_CAUTION_RUNS, "a286f485", "dd3a12f2"),
+            pooled_lines(
+                "28.45 - 28.20 = +0.25 [-1.65, +2.10], p 0.6591 (120 cells), "
                 "p 0.6250 by training (2 of 6 below zero)",
-                "(2.5,3.5) pooled: 24.61 - 24.03 = +0.57 [-2.80, +4.35], p 0.3759 (120 cells), "
+                "24.61 - 24.03 = +0.57 [-2.80, +4.35], p 0.3759 (120 cells), "
                 "p 0.5312 by training (3 of 6 below zero)",
             ),
+            id="control-bc",
         ),
-        (
+        pytest.param(
             "BCE-UI5-cautious",
             "BCE-UI5-cautious",
-            beside(CAUTIOUS_BETA, "a286f485", "5fcf6940"),
-            (
-                "(2,3) pooled: 29.38 - 29.88 = -0.49 [-2.83, +1.40], p 0.4041 (120 cells), "
+            beside(BETA_NLL_CAUTION_RUNS, "a286f485", "5fcf6940"),
+            pooled_lines(
+                "29.38 - 29.88 = -0.49 [-2.83, +1.40], p 0.4041 (120 cells), "
                 "p 0.6875 by training (2 of 6 below zero)",
-                "(2.5,3.5) pooled: 23.67 - 22.51 = +1.16 [-1.04, +4.08], p 0.0907 (120 cells), "
+                "23.67 - 22.51 = +1.16 [-1.04, +4.08], p 0.0907 (120 cells), "
                 "p 0.0938 by training (1 of 6 below zero)",
             ),
+            id="cautious-loss",
         ),
-        (
+        pytest.param(
             "BCE-UI5",
             "BCE-UI5",
             BETA_NLL_PAIRS,
-            (
-                "BCE-UI5",
-                "(2,3) pooled: 27.45 - 27.19 = +0.26 [-1.46, +1.92], p 0.6426 (120 cells), "
+            pooled_lines(
+                "27.45 - 27.19 = +0.26 [-1.46, +1.92], p 0.6426 (120 cells), "
                 "p 0.5938 by training (2 of 6 below zero)",
-                "(2.5,3.5) pooled: 23.61 - 21.29 = +2.32 [-0.50, +5.60], p 0.0045 (120 cells), "
+                "23.61 - 21.29 = +2.32 [-0.50, +5.60], p 0.0045 (120 cells), "
                 "p 0.0312 by training (0 of 6 below zero)",
             ),
+            id="beta-nll-1-paper-loss",
         ),
-        (
+        pytest.param(
             "BCE-UI5",
             "BC",
             BETA_NLL_PAIRS,
-            (
-                "BCE-UI5",
-                "(2,3) pooled: 27.45 - 28.20 = -0.75 [-3.66, +1.20], p 0.2269 (120 cells), "
+            pooled_lines(
+                "27.45 - 28.20 = -0.75 [-3.66, +1.20], p 0.2269 (120 cells), "
                 "p 0.1250 by training (5 of 6 below zero)",
-                "(2.5,3.5) pooled: 23.61 - 24.03 = -0.43 [-3.80, +1.83], p 0.4511 (120 cells), "
+                "23.61 - 24.03 = -0.43 [-3.80, +1.83], p 0.4511 (120 cells), "
                 "p 0.6250 by training (3 of 6 below zero)",
             ),
+            id="beta-nll-1-bc",
         ),
-        (
+        pytest.param(
             "BCE-UI5",
             "BC",
             ["dd3a12f2", "a286f485"],
-            (
-                "BCE-UI5",
-                "(2,3) pooled: 27.19 - 28.20 = -1.01 [-3.77, +0.86], p 0.0787 (120 cells), "
+            pooled_lines(
+                "27.19 - 28.20 = -1.01 [-3.77, +0.86], p 0.0787 (120 cells), "
                 "p 0.0312 by training (6 of 6 below zero)",
-                "(2.5,3.5) pooled: 21.29 - 24.03 = -2.74 [-7.18, +0.65], p 0.0005 (120 cells), "
+                "21.29 - 24.03 = -2.74 [-7.18, +0.65], p 0.0005 (120 cells), "
                 "p 0.0312 by training (6 of 6 below zero)",
             ),
+            id="paper-loss-bc",
         ),
-    ],
-    ids=[
-        "beta-nll-1-paper-loss",
-        "beta-nll-1-bc",
-        "paper-loss-bc",
-        "cautious-bc",
-        "cautious-ensemble",
-        "cautious-control",
-        "control-bc",
-        "cautious-loss",
+        pytest.param(
+            "BCE-UI5",
+            "BCE-UI5",
+            [f"{SEED_6['beta']},{SEED_6['paper']}", *BETA_NLL_PAIRS],
+            pooled_lines(
+                "26.99 - 25.63 = +1.36 [-0.76, +4.36], p 0.0090 (180 cells), "
+                "p 0.0742 by training (2 of 9 below zero)",
+                "22.96 - 20.62 = +2.34 [-0.36, +5.52], p 0.0012 (180 cells), "
+                "p 0.0039 by training (0 of 9 below zero)",
+            ),
+            id="three-trainings-beta-nll-1-paper-loss",
+        ),
+        pytest.param(
+            "BCE-UI5",
+            "BC",
+            [f"{SEED_6['beta']},{SEED_6['paper']}", *BETA_NLL_PAIRS],
+            pooled_lines(
+                "26.99 - 28.83 = -1.84 [-4.97, +0.63], p 0.0007 (180 cells), "
+                "p 0.0156 by training (8 of 9 below zero)",
+                "22.96 - 23.87 = -0.91 [-3.72, +1.13], p 0.0540 (180 cells), "
+                "p 0.1406 by training (6 of 9 below zero)",
+            ),
+            id="three-trainings-beta-nll-1-bc",
+        ),
+        pytest.param(
+            "BCE-UI5",
+            "BC",
+            [SEED_6["paper"], "dd3a12f2", "a286f485"],
+            pooled_lines(
+                "25.63 - 28.83 = -3.20 [-8.29, +0.34], p 0.0002 (180 cells), "
+                "p 0.0039 by training (9 of 9 below zero)",
+                "20.62 - 23.87 = -3.25 [-6.91, -0.31], p 0.0002 (180 cells), "
+                "p 0.0039 by training (9 of 9 below zero)",
+            ),
+            id="three-trainings-paper-loss-bc",
+        ),
+        pytest.param(
+            "BCE-UI5-cautious",
+            "BC",
+            beside(
+                (SEED_6["cautious"], *BETA_NLL_CAUTION_RUNS),
+                SEED_6["paper"],
+                "a286f485",
+                "dd3a12f2",
+            ),
+            pooled_lines(
+                "28.99 - 28.83 = +0.16 [-2.46, +2.78], p 0.7563 (180 cells), "
+                "p 0.8242 by training (2 of 9 below zero)",
+                "23.33 - 23.87 = -0.53 [-2.28, +1.05], p 0.2342 (180 cells), "
+                "p 0.2656 by training (5 of 9 below zero)",
+            ),
+            id="three-trainings-cautious-bc",
+        ),
+        pytest.param(
+            "BCE-UI5-cautious",
+            "BCE-UI5",
+            beside(
+                (SEED_6["cautious"], *BETA_NLL_CAUTION_RUNS), SEED_6["beta"], "ce329ffb", "1a1e07ff"
+            ),
+            pooled_lines(
+                "28.99 - 26.99 = +2.00 [-0.39, +5.13], p 0.0027 (180 cells), "
+                "p 0.0039 by training (0 of 9 below zero)",
+                "23.33 - 22.96 = +0.37 [-1.54, +2.66], p 0.4896 (180 cells), "
+                "p 0.3438 by training (4 of 9 below zero)",
+            ),
+            id="three-trainings-cautious-ensemble",
+        ),
+        pytest.param(
+            "BCE-UI5-cautious",
+            "BCE-UI5-slow",
+            [SEED_6["cautious"], *BETA_NLL_CAUTION_RUNS],
+            (
+                "(2,3) f55b14a0: 28.20 - 26.37 = +1.83 [-0.93, +5.45]",
+                "(2.5,3.5) f55b14a0: 22.67 - 21.38 = +1.28 [-2.47, +5.40]",
+                *pooled_lines(
+                    "28.99 - 27.76 = +1.23 [-0.89, +3.98], p 0.0237 (180 cells), "
+                    "p 0.0820 by training (3 of 9 below zero)",
+                    "23.33 - 23.53 = -0.20 [-2.98, +2.72], p 0.7313 (180 cells), "
+                    "p 0.7148 by training (5 of 9 below zero)",
+                ),
+            ),
+            id="three-trainings-cautious-control",
+        ),
+        pytest.param(
+            "BCE-UI5-slow",
+            "BC",
+            beside(
+                (SEED_6["cautious"], *BETA_NLL_CAUTION_RUNS),
+                SEED_6["paper"],
+                "a286f485",
+                "dd3a12f2",
+            ),
+            pooled_lines(
+                "27.76 - 28.83 = -1.07 [-4.20, +1.33], p 0.0485 (180 cells), "
+                "p 0.2188 by training (5 of 9 below zero)",
+                "23.53 - 23.87 = -0.33 [-4.06, +3.23], p 0.5671 (180 cells), "
+                "p 0.6797 by training (5 of 9 below zero)",
+            ),
+            id="three-trainings-control-bc",
+        ),
     ],
 )
 def test_the_beta_nll_pools_over_cm_vaes_cited_follow_from_the_kept_flights(
     model_a, model_b, runs, lines, capsys
 ):
-    """docs/studies.md's beta = 1 studies pooled over CM-VAE seeds 3 and 5, `A,B` pairing each
-    with the study it flew beside on the same tracks and trainings' seeds: BCE-UI5 against the
-    paper's loss and BC (and the paper's loss against BC over the same two); the cautious model
-    and its control against BC, the beta = 1 BCE-UI5, each other and the cautious model on the
-    paper's loss."""
+    """docs/studies.md's beta = 1 studies pooled over CM-VAE seeds 3 and 5, then 6, 3 and 5,
+    `A,B` pairing each with the study it flew beside on the same tracks and trainings' seeds:
+    BCE-UI5 against the paper's loss and BC (and the paper's loss against BC over the same
+    trainings); the cautious model and its control against BC, the beta = 1 BCE-UI5, each other
+    and (over two) the cautious model on the paper's loss."""
     sources = [kept_pair(pair) for pair in runs]
     analysis_script("paired_studies").pooled(model_a, model_b, sources)
     printed = capsys.readouterr().out
@@ -564,6 +746,7 @@ def test_the_cautious_pools_over_cm_vaes_cited_follow_from_the_kept_flights(
         ("a286f485", "1.040 over 74", "1.051 over 69"),
         ("ce329ffb+6f6d9d1f", "1.035 over 83", "1.051 over 86"),
         ("1a1e07ff+67da852a", "1.042 over 89", "1.051 over 91"),
+        ("ef02df46+f55b14a0", "1.039 over 75", "1.052 over 75"),
     ],
 )
 def test_the_lap_ratios_cited_follow_from_the_kept_flights(run, cautious, control, capsys):
