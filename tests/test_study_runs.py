@@ -411,6 +411,11 @@ def kept_pair(pair: str) -> str:
     return ",".join(kept_flights(run) for run in pair.split(","))
 
 
+# the cautious beta = 1 runs of CM-VAE seeds 6, 5 and 3, and each beside its BC
+CAUTIOUS_BETA_3 = (SEED_6["cautious"], *BETA_NLL_CAUTION_RUNS)
+CAUTIOUS_BETA_3_WITH_BC = beside(CAUTIOUS_BETA_3, SEED_6["paper"], "a286f485", "dd3a12f2")
+
+
 def pooled_lines(first: str, second: str) -> tuple[str, str]:
     """The two pooled lines paired_studies prints, "(2,3) pooled: ..." and "(2.5,3.5) ...",
     from the text after each level's label."""
@@ -558,12 +563,7 @@ def pooled_lines(first: str, second: str) -> tuple[str, str]:
         pytest.param(
             "BCE-UI5-cautious",
             "BC",
-            beside(
-                (SEED_6["cautious"], *BETA_NLL_CAUTION_RUNS),
-                SEED_6["paper"],
-                "a286f485",
-                "dd3a12f2",
-            ),
+            CAUTIOUS_BETA_3_WITH_BC,
             pooled_lines(
                 "28.99 - 28.83 = +0.16 [-2.46, +2.78], p 0.7563 (180 cells), "
                 "p 0.8242 by training (2 of 9 below zero)",
@@ -575,9 +575,7 @@ def pooled_lines(first: str, second: str) -> tuple[str, str]:
         pytest.param(
             "BCE-UI5-cautious",
             "BCE-UI5",
-            beside(
-                (SEED_6["cautious"], *BETA_NLL_CAUTION_RUNS), SEED_6["beta"], "ce329ffb", "1a1e07ff"
-            ),
+            beside(CAUTIOUS_BETA_3, SEED_6["beta"], "ce329ffb", "1a1e07ff"),
             pooled_lines(
                 "28.99 - 26.99 = +2.00 [-0.39, +5.13], p 0.0027 (180 cells), "
                 "p 0.0039 by training (0 of 9 below zero)",
@@ -589,7 +587,7 @@ def pooled_lines(first: str, second: str) -> tuple[str, str]:
         pytest.param(
             "BCE-UI5-cautious",
             "BCE-UI5-slow",
-            [SEED_6["cautious"], *BETA_NLL_CAUTION_RUNS],
+            list(CAUTIOUS_BETA_3),
             (
                 "(2,3) f55b14a0: 28.20 - 26.37 = +1.83 [-0.93, +5.45]",
                 "(2.5,3.5) f55b14a0: 22.67 - 21.38 = +1.28 [-2.47, +5.40]",
@@ -605,12 +603,7 @@ def pooled_lines(first: str, second: str) -> tuple[str, str]:
         pytest.param(
             "BCE-UI5-slow",
             "BC",
-            beside(
-                (SEED_6["cautious"], *BETA_NLL_CAUTION_RUNS),
-                SEED_6["paper"],
-                "a286f485",
-                "dd3a12f2",
-            ),
+            CAUTIOUS_BETA_3_WITH_BC,
             pooled_lines(
                 "27.76 - 28.83 = -1.07 [-4.20, +1.33], p 0.0485 (180 cells), "
                 "p 0.2188 by training (5 of 9 below zero)",
