@@ -384,7 +384,8 @@ def per_training_differences(a: dict, b: dict, level: str) -> list[float]:
     """Mean gates of a minus b in each policy training (the seed index) at one level, over the
     paired flights of two gates_by_flight maps."""
     seeds = sorted({k[0] for k in a})
-    return [round(sum(a[k] - b[k] for k in a if k[:2] == (s, level)) / 20, 2) for s in seeds]
+    cells = [[a[k] - b[k] for k in a if k[:2] == (s, level)] for s in seeds]
+    return [round(sum(c) / len(c), 2) for c in cells]
 
 
 def test_the_seed_6_per_training_differences_cited_follow_from_the_kept_flights():
