@@ -52,6 +52,11 @@ class BcLatent(StrEnum):
     mean = "mean"  # z = mu: the BC sees the latent without the posterior's noise
 
 
+class VarianceFit(StrEnum):
+    joint = "joint"  # the variance's NLL trains the whole member with the mean (the paper)
+    head = "head"  # the variance fitted by the output layer alone, on the trunk's features
+
+
 class Propagation(StrEnum):
     mc = "mc"  # the paper's N latent samples
     unscented = "unscented"  # 2d+1 sigma points

@@ -28,6 +28,7 @@ from pipeline.choices import (
     PolicyKind,
     Precision,
     Propagation,
+    VarianceFit,
 )
 from pipeline.errors import ConfigError
 
@@ -313,6 +314,7 @@ class Policy:
     var_floor: float = MISSING
     bootstrap: bool = MISSING
     nll_beta: float = MISSING
+    variance_fit: VarianceFit = MISSING
     lr: float = MISSING
     batch_size: int = MISSING
     epochs: int = MISSING

@@ -204,6 +204,43 @@ def test_beta_nll_leaves_the_paper_loss_at_zero_and_fits_the_mean_as_mse_at_one(
     assert grad_var_bias.abs().sum() > 0
 
 
+def test_variance_fit_head_keeps_the_values_and_trains_the_trunk_on_the_mean_alone():
+    """policy.variance_fit=head: the same means and variances as joint, but the trunk's
+    gradient is the mean's alone (at nll_beta=1, that of 0.5 x MSE), while the variance's
+    output layer still learns; joint lets the variance's NLL reach the trunk."""
+    from pipeline.config import load_config, to_python
+    from pipeline.models.policy_module import PolicyModule
+
+    policy = to_python(load_config(["scale=smoke", "policy.nll_beta=1.0"]).policy)
+    mu, logvar, target = torch.randn(8, 10), torch.zeros(8, 10), torch.randn(8, 4)
+
+    def grads(fit: str) -> tuple[PolicyModule, list[torch.Tensor], torch.Tensor]:
+        torch.manual_seed(0)
+        module = PolicyModule("ensemble", {**policy, "variance_fit": fit}, 10)
+        torch.manual_seed(1)  # the same z ~ q(z|x) in every call
+        module.training_step((mu, logvar, target), 0).backward()
+        trunk = [layer.weight.grad.clone() for layer in module.net.hidden]
+        return module, trunk, module.net.head.bias.grad[..., 4:].clone()
+
+    module, head_trunk, head_var = grads("head")
+    _, joint_trunk, joint_var = grads("joint")
+    torch.manual_seed(1)
+    z = mu + torch.randn_like(mu) * (0.5 * logvar).exp()
+    with torch.no_grad():
+        plain = module.net(z)
+    both = module.net(z, variance_trains_trunk=False)
+    for a, b in zip(plain, both):
+        torch.testing.assert_close(a, b, rtol=0, atol=0)
+    module.zero_grad()
+    (0.5 * (both[0] - target).pow(2)).mean(dim=-1).mean(dim=1).sum().backward()
+    for got, mean_only in zip(head_trunk, (layer.weight.grad for layer in module.net.hidden)):
+        torch.testing.assert_close(got, mean_only)
+    for got, joint in zip(head_trunk, joint_trunk):
+        assert not torch.allclose(got, joint)
+    torch.testing.assert_close(head_var, joint_var)  # the output layer's variance part: same
+    assert head_var.abs().sum() > 0
+
+
 def test_nll_beta_outside_zero_to_one_is_a_one_line_error():
     from pipeline.config import ConfigError, load_config
 
@@ -235,5 +272,21 @@ def test_a_training_is_keyed_by_what_shapes_its_weights_not_by_how_it_flies():
         "policy.seed=1",
         "policy.nll_beta=0.5",
         "policy.hidden=[8]",
+        "policy.variance_fit=head",
     ):
         assert key(training) != base, training
+
+
+def test_a_key_added_after_trainings_were_stored_finds_them_at_its_old_value():
+    """policy.variance_fit came after the stored trainings: at `joint` (what they trained
+    with) the key is the one they were stored under, so they are reused, not retrained."""
+    from pipeline.config import load_config, to_python
+    from pipeline.models.policy_training import KEYS_ADDED_LATER, run_key
+
+    policy = to_python(load_config(["scale=smoke"]).policy)
+    before = {k: v for k, v in policy.items() if k not in KEYS_ADDED_LATER}
+    args = ("vae", "data", {"commands": 1})
+    assert run_key("ensemble", policy, *args) == run_key("ensemble", before, *args)
+    assert run_key("ensemble", {**policy, "variance_fit": "head"}, *args) != run_key(
+        "ensemble", before, *args
+    )

@@ -12,6 +12,10 @@ nll_beta: 0.0            # beta-NLL (Seitzer et al. 2022; beyond the paper): eac
                          # weighted by its predicted variance^beta, held constant in the gradient,
                          # so the mean is no longer fitted least where the variance is large;
                          # 0 = the paper's Gaussian NLL, 1 = the mean's gradient of an MSE
+variance_fit: joint      # joint (the paper): the variance's NLL trains the whole member |
+                         # head (beyond the paper): only its output layer, on the trunk's
+                         # features held constant, so with nll_beta=1 a member's mean and
+                         # trunk learn from the MSE's gradient alone, as the BC baseline's do
 lr: 0.001
 batch_size: 64
 epochs: 40

@@ -64,11 +64,13 @@ class PolicyEnsemble(nn.Module):
         self.head = BatchedLinear(members, sizes[-1], 2 * outputs)
 
     def forward(
-        self, z: torch.Tensor, members: int | None = None
+        self, z: torch.Tensor, members: int | None = None, variance_trains_trunk: bool = True
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """z: (B, d), shared by every member, or (M, B, d), one batch per member.
 
         Returns mean and variance, each (m, B, outputs) for the first m = `members` members.
+        variance_trains_trunk=False gives the same values, but the variance's gradient stops
+        at the output layer (`policy.variance_fit=head`): the trunk learns from the mean alone.
         """
         m = members or self.members
         if not 1 <= m <= self.members:
@@ -77,6 +79,8 @@ class PolicyEnsemble(nn.Module):
         for layer in self.hidden:
             x = F.relu(layer(x, m))
         mean, raw = self.head(x, m).split(self.outputs, dim=-1)
+        if not variance_trains_trunk and torch.is_grad_enabled():
+            raw = self.head(x.detach(), m)[..., self.outputs :]
         return mean, F.softplus(raw) + self.var_floor
 
 

@@ -14,7 +14,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from pipeline.choices import PolicyKind, values
+from pipeline.choices import PolicyKind, VarianceFit, values
 from pipeline.models.mixture import mixture_nll
 from pipeline.models.policies import PolicyEnsemble, bc_mlp, gaussian_nll
 from pipeline.models.training import adam
@@ -42,6 +42,7 @@ class PolicyModule(L.LightningModule):
         self.kind, self.lr, self.bootstrap = kind, policy["lr"], policy["bootstrap"]
         self.nll_beta = policy["nll_beta"]
         self.bc_latent = policy["bc_latent"]
+        self.variance_trains_trunk = policy["variance_fit"] == VarianceFit.joint
         self.net: nn.Module
         if kind == "bc":
             self.net = bc_mlp(latent_dim, policy["hidden"], outputs)
@@ -56,7 +57,7 @@ class PolicyModule(L.LightningModule):
         if self.kind == "bc":
             loss = F.mse_loss(self.net(z), target)
         else:
-            mean, var = self.net(z)
+            mean, var = self.net(z, variance_trains_trunk=self.variance_trains_trunk)
             nll = gaussian_nll(mean, var, target)
             if self.nll_beta:  # beta-NLL: the variance's weight taken out of the mean's fit
                 nll = nll * var.detach() ** self.nll_beta

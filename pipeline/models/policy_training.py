@@ -56,12 +56,19 @@ def encode_dataset(
 # Keys of the policy group that do not change the trained weights: `kinds` (each kind is its own
 # run) and the test-time settings, so that flying another way reuses the same training.
 NOT_IN_RUN_KEY = ("kinds", "propagation", "action", "unscented", "caution")
+# Keys added after trainings were stored, with the value those trainings had: left out of the
+# key at that value, so the stored trainings are still found (and reused) under it.
+KEYS_ADDED_LATER = {"variance_fit": "joint"}
 
 
 def run_key(kind: str, policy: dict, vae_run_id: str, data_hash: str, normalisation: dict) -> str:
     """What identifies a training: its kind, the policy settings that shape the weights, the
     encoder's run, the data's content and the command ranges."""
-    trained = {k: v for k, v in policy.items() if k not in NOT_IN_RUN_KEY}
+    trained = {
+        k: v
+        for k, v in policy.items()
+        if k not in NOT_IN_RUN_KEY and KEYS_ADDED_LATER.get(k, object()) != v
+    }
     return config_hash(
         json.dumps(
             {
