@@ -49,6 +49,12 @@ BETA_NLL_RUNS = ("ce329ffb", "1a1e07ff", "dd3a12f2")
 BETA_NLL_CAUTION_RUNS = ("6f6d9d1f", "67da852a")
 # CM-VAE seed 6 (0173b830): the paper's loss and BC, beta = 1, the cautious model and control
 SEED_6 = {"paper": "6b06b5ae", "beta": "ef02df46", "cautious": "f55b14a0"}
+# policy.variance_fit=head at beta = 1 on CM-VAE seeds 6, 3 and 5: BCE-UI5, then the cautious
+# model on the same ensembles; and each CM-VAE's BC (beside the paper's loss) and joint fit
+VARIANCE_HEAD = ("5e854388", "44bf178e", "bb05d481")
+VARIANCE_HEAD_CAUTIOUS = ("7daf59c2", "b000dbae", "f711f1b0")
+BC_BY_CM_VAE = (SEED_6["paper"], "dd3a12f2", "a286f485")
+JOINT_FIT_BY_CM_VAE = (SEED_6["beta"], "1a1e07ff", "ce329ffb")
 
 
 def test_the_study_runs_cited_are_kept_whole():
@@ -64,6 +70,8 @@ def test_the_study_runs_cited_are_kept_whole():
         *BETA_NLL_RUNS,
         *BETA_NLL_CAUTION_RUNS,
         *SEED_6.values(),
+        *VARIANCE_HEAD,
+        *VARIANCE_HEAD_CAUTIOUS,
     }
     assert cited <= {p.parent.name for p in RUNS}
     for flights in RUNS:
@@ -380,6 +388,21 @@ def test_the_beta_nll_counts_cited_follow_from_the_kept_flights():
     assert sum(beta[k] == paper[k] for k in beta) == 107
 
 
+def test_the_variance_head_counts_cited_follow_from_the_kept_flights():
+    """docs/studies.md's "The variance kept out of the trunk": failed flights of 60 per level
+    of the head fit's BCE-UI5 and of the cautious model on it, CM-VAE seeds 6, 3 and 5."""
+    failed = {
+        (VARIANCE_HEAD[0], "BCE-UI5"): (10, 18),
+        (VARIANCE_HEAD[1], "BCE-UI5"): (11, 17),
+        (VARIANCE_HEAD[2], "BCE-UI5"): (11, 21),
+        (VARIANCE_HEAD_CAUTIOUS[0], "BCE-UI5-cautious"): (10, 24),
+        (VARIANCE_HEAD_CAUTIOUS[1], "BCE-UI5-cautious"): (3, 19),
+        (VARIANCE_HEAD_CAUTIOUS[2], "BCE-UI5-cautious"): (8, 19),
+    }
+    for (run, model), counts in failed.items():
+        assert failed_per_level(run, model) == counts
+
+
 def per_training_differences(a: dict, b: dict, level: str) -> list[float]:
     """Mean gates of a minus b in each policy training (the seed index) at one level, over the
     paired flights of two gates_by_flight maps."""
@@ -426,6 +449,138 @@ def pooled_lines(first: str, second: str) -> tuple[str, str]:
 @pytest.mark.parametrize(
     "model_a, model_b, runs, lines",
     [
+        pytest.param(
+            "BCE-UI5",
+            "BC",
+            HARDER_TRACK_RUNS[:3],
+            (
+                "(2,3) pooled: 25.49 - 27.87 = -2.38 [-5.57, -0.33], p 0.0002 (180 cells), "
+                "p 0.0039 by training (9 of 9 below zero)",
+                "(2.5,3.5) pooled: 20.62 - 23.29 = -2.68 [-5.60, -0.37], p 0.0002 (180 cells), "
+                "p 0.0039 by training (9 of 9 below zero)",
+            ),
+            id="harder-tracks-three",
+        ),
+        pytest.param(
+            "BCE-UI5",
+            "BC",
+            HARDER_TRACK_RUNS,
+            (
+                "(2,3) pooled: 26.02 - 28.03 = -2.00 [-4.63, -0.28], p 0.0002 (240 cells), "
+                "p 0.0007 by training (12 of 12 below zero)",
+                "(2.5,3.5) pooled: 21.06 - 23.27 = -2.21 [-4.83, -0.06], p 0.0002 (240 cells), "
+                "p 0.0007 by training (12 of 12 below zero)",
+            ),
+            id="harder-tracks-four",
+        ),
+        pytest.param(
+            "BCE-UI5",
+            "BC",
+            (*HARDER_TRACK_RUNS, "92ef20bd"),
+            (
+                "(2,3) pooled: 26.25 - 27.87 = -1.62 [-4.04, -0.16], p 0.0002 (300 cells), "
+                "p 0.0005 by training (14 of 15 below zero)",
+                "(2.5,3.5) pooled: 20.82 - 22.78 = -1.96 [-4.29, -0.03], p 0.0002 (300 cells), "
+                "p 0.0005 by training (14 of 15 below zero)",
+            ),
+            id="harder-tracks-five",
+        ),
+        pytest.param(
+            "BCE-UI5",
+            "BC",
+            (*HARDER_TRACK_RUNS, "92ef20bd", "a286f485"),
+            (
+                "(2,3) pooled: 26.34 - 27.88 = -1.54 [-3.70, -0.09], p 0.0002 (360 cells), "
+                "p 0.0002 by training (17 of 18 below zero)",
+                "(2.5,3.5) pooled: 20.72 - 23.13 = -2.41 [-4.96, -0.36], p 0.0002 (360 cells), "
+                "p 0.0005 by training (17 of 18 below zero)",
+            ),
+            id="harder-tracks-six",
+        ),
+        pytest.param(
+            "BCE-UI5-cautious",
+            "BCE-UI5",
+            ("5fcf6940+0072ada1", "92ef20bd"),
+            (
+                "(2,3) pooled: 29.69 - 27.38 = +2.31 [-0.73, +6.43], p 0.0040 (120 cells), "
+                "p 0.0312 by training (0 of 6 below zero)",
+                "(2.5,3.5) pooled: 21.78 - 21.12 = +0.66 [-2.91, +4.50], p 0.4469 (120 cells), "
+                "p 0.2500 by training (2 of 6 below zero)",
+            ),
+            id="cautious-ensemble",
+        ),
+        pytest.param(
+            "BCE-UI5-cautious",
+            "BCE-UI5-slow",
+            ("5fcf6940+0072ada1", "92ef20bd"),
+            (
+                "(2,3) pooled: 29.69 - 27.46 = +2.23 [-0.71, +6.24], p 0.0045 (120 cells), "
+                "p 0.0312 by training (0 of 6 below zero)",
+                "(2.5,3.5) pooled: 21.78 - 22.68 = -0.89 [-4.05, +2.36], p 0.2442 (120 cells), "
+                "p 0.2188 by training (4 of 6 below zero)",
+            ),
+            id="cautious-control",
+        ),
+        pytest.param(
+            "BCE-UI5-cautious",
+            "BCE-UI5",
+            ("e0ddd942", "ece8e51e"),
+            (
+                "(2,3) pooled: 28.77 - 26.80 = +1.98 [-1.05, +6.22], p 0.0150 (120 cells), "
+                "p 0.0938 by training (1 of 6 below zero)",
+                "(2.5,3.5) pooled: 19.04 - 13.93 = +5.12 [+1.28, +9.30], p 0.0002 (120 cells), "
+                "p 0.0312 by training (0 of 6 below zero)",
+            ),
+            id="cautious-new-tracks-ensemble",
+        ),
+        pytest.param(
+            "BCE-UI5-cautious",
+            "BCE-UI5-slow",
+            ("e0ddd942", "ece8e51e"),
+            (
+                "(2,3) pooled: 28.77 - 27.44 = +1.33 [-1.26, +4.78], p 0.0690 (120 cells), "
+                "p 0.4062 by training (2 of 6 below zero)",
+                "(2.5,3.5) pooled: 19.04 - 14.29 = +4.75 [+0.88, +8.85], p 0.0002 (120 cells), "
+                "p 0.0312 by training (0 of 6 below zero)",
+            ),
+            id="cautious-new-tracks-control",
+        ),
+        pytest.param(
+            "BCE-UI5-cautious",
+            "BCE-UI5",
+            ("e0ddd942", "ece8e51e", "0e90c006"),
+            (
+                "(2,3) pooled: 28.63 - 26.48 = +2.15 [-0.76, +5.66], p 0.0027 (180 cells), "
+                "p 0.0117 by training (1 of 9 below zero)",
+                "(2.5,3.5) pooled: 18.73 - 13.54 = +5.19 [+1.59, +9.38], p 0.0002 (180 cells), "
+                "p 0.0039 by training (0 of 9 below zero)",
+            ),
+            id="cautious-three-trainings-ensemble",
+        ),
+        pytest.param(
+            "BCE-UI5-cautious",
+            "BCE-UI5-slow",
+            ("e0ddd942", "ece8e51e", "0e90c006"),
+            (
+                "(2,3) pooled: 28.63 - 26.42 = +2.21 [-0.50, +5.72], p 0.0017 (180 cells), "
+                "p 0.0547 by training (2 of 9 below zero)",
+                "(2.5,3.5) pooled: 18.73 - 13.34 = +5.39 [+1.86, +9.43], p 0.0002 (180 cells), "
+                "p 0.0039 by training (0 of 9 below zero)",
+            ),
+            id="cautious-three-trainings-control",
+        ),
+        pytest.param(
+            "BCE-UI5-cautious",
+            "BC",
+            ("5fcf6940", "92ef20bd", "a286f485"),
+            (
+                "(2,3) pooled: 29.50 - 27.88 = +1.62 [-0.57, +4.42], p 0.0057 (180 cells), "
+                "p 0.0312 by training (1 of 9 below zero)",
+                "(2.5,3.5) pooled: 21.73 - 22.96 = -1.23 [-4.48, +1.73], p 0.0420 (180 cells), "
+                "p 0.1523 by training (5 of 9 below zero)",
+            ),
+            id="cautious-seed-4000-three-trainings-bc",
+        ),
         pytest.param(
             "BCE-UI5-cautious",
             "BC",
@@ -613,116 +768,89 @@ def pooled_lines(first: str, second: str) -> tuple[str, str]:
             ),
             id="three-trainings-control-bc",
         ),
+        pytest.param(
+            "BCE-UI5",
+            "BC",
+            beside(VARIANCE_HEAD, *BC_BY_CM_VAE),
+            pooled_lines(
+                "27.46 - 28.83 = -1.37 [-3.69, +0.49], p 0.0190 (180 cells), "
+                "p 0.0508 by training (7 of 9 below zero)",
+                "23.77 - 23.87 = -0.09 [-2.44, +2.19], p 0.8415 (180 cells), "
+                "p 0.8750 by training (2 of 9 below zero)",
+            ),
+            id="variance-head-bc",
+        ),
+        pytest.param(
+            "BCE-UI5",
+            "BCE-UI5",
+            beside(VARIANCE_HEAD, *JOINT_FIT_BY_CM_VAE),
+            (
+                "(2,3) 5e854388,ef02df46: 28.07 - 26.07 = +2.00 [-0.80, +4.95], p 0.0937 "
+                "(60 cells)",
+                "(2.5,3.5) 5e854388,ef02df46: 24.12 - 21.67 = +2.45 [+0.07, +5.75], p 0.0100 "
+                "(60 cells)",
+                *pooled_lines(
+                    "27.46 - 26.99 = +0.47 [-1.67, +2.74], p 0.4014 (180 cells), "
+                    "p 0.4844 by training (4 of 9 below zero)",
+                    "23.77 - 22.96 = +0.81 [-1.26, +3.40], p 0.1045 (180 cells), "
+                    "p 0.1328 by training (2 of 9 below zero)",
+                ),
+            ),
+            id="variance-head-joint-fit",
+        ),
+        pytest.param(
+            "BCE-UI5",
+            "BCE-UI5",
+            beside(VARIANCE_HEAD, *BC_BY_CM_VAE),
+            pooled_lines(
+                "27.46 - 25.63 = +1.83 [-1.25, +6.17], p 0.0030 (180 cells), "
+                "p 0.1367 by training (3 of 9 below zero)",
+                "23.77 - 20.62 = +3.16 [+0.23, +7.00], p 0.0002 (180 cells), "
+                "p 0.0039 by training (0 of 9 below zero)",
+            ),
+            id="variance-head-paper-loss",
+        ),
+        pytest.param(
+            "BCE-UI5-cautious",
+            "BCE-UI5",
+            beside(VARIANCE_HEAD_CAUTIOUS, *VARIANCE_HEAD),
+            pooled_lines(
+                "28.97 - 27.46 = +1.51 [-1.27, +4.95], p 0.0152 (180 cells), "
+                "p 0.0547 by training (3 of 9 below zero)",
+                "23.87 - 23.77 = +0.10 [-2.03, +2.31], p 0.8510 (180 cells), "
+                "p 0.8672 by training (4 of 9 below zero)",
+            ),
+            id="variance-head-cautious-ensemble",
+        ),
+        pytest.param(
+            "BCE-UI5-cautious",
+            "BC",
+            beside(VARIANCE_HEAD_CAUTIOUS, *BC_BY_CM_VAE),
+            pooled_lines(
+                "28.97 - 28.83 = +0.14 [-3.33, +3.16], p 0.8130 (180 cells), "
+                "p 0.8945 by training (3 of 9 below zero)",
+                "23.87 - 23.87 = +0.01 [-1.79, +1.92], p 1.0000 (180 cells), "
+                "p 1.0000 by training (5 of 9 below zero)",
+            ),
+            id="variance-head-cautious-bc",
+        ),
     ],
 )
-def test_the_beta_nll_pools_over_cm_vaes_cited_follow_from_the_kept_flights(
+def test_the_pools_over_cm_vaes_cited_follow_from_the_kept_flights(
     model_a, model_b, runs, lines, capsys
 ):
-    """docs/studies.md's beta = 1 studies pooled over CM-VAE seeds 3 and 5, then 6, 3 and 5,
-    `A,B` pairing each with the study it flew beside on the same tracks and trainings' seeds:
+    """The pools of docs/studies.md and the README, over several CM-VAE trainings on the same
+    tracks (nested bootstrap, sign flips by cell and by policy training), as they cite them.
+    A source is a run, runs joined by + (a study and its control's own run) or `A,B` (model_a
+    from A, model_b from B: the study it flew beside on the same tracks and trainings' seeds).
+    Harder tracks: BCE-UI5 - BC over three to six trainings. The cautious model (paper's loss)
+    against BCE-UI5 and its control over seeds 3 and 4 on each set of tracks, over 3, 4 and 5,
+    and against BC on the seed-4000 tracks. beta = 1 over seeds 3 and 5, then 6, 3 and 5:
     BCE-UI5 against the paper's loss and BC (and the paper's loss against BC over the same
     trainings); the cautious model and its control against BC, the beta = 1 BCE-UI5, each other
     and (over two) the cautious model on the paper's loss."""
     sources = [kept_pair(pair) for pair in runs]
     analysis_script("paired_studies").pooled(model_a, model_b, sources)
-    printed = capsys.readouterr().out
-    for line in lines:
-        assert line in printed
-
-
-@pytest.mark.parametrize(
-    "runs, model_b, lines",
-    [
-        (
-            ("5fcf6940+0072ada1", "92ef20bd"),
-            "BCE-UI5",
-            (
-                "(2,3) pooled: 29.69 - 27.38 = +2.31 [-0.73, +6.43], p 0.0040 (120 cells), "
-                "p 0.0312 by training (0 of 6 below zero)",
-                "(2.5,3.5) pooled: 21.78 - 21.12 = +0.66 [-2.91, +4.50], p 0.4469 (120 cells), "
-                "p 0.2500 by training (2 of 6 below zero)",
-            ),
-        ),
-        (
-            ("5fcf6940+0072ada1", "92ef20bd"),
-            "BCE-UI5-slow",
-            (
-                "(2,3) pooled: 29.69 - 27.46 = +2.23 [-0.71, +6.24], p 0.0045 (120 cells), "
-                "p 0.0312 by training (0 of 6 below zero)",
-                "(2.5,3.5) pooled: 21.78 - 22.68 = -0.89 [-4.05, +2.36], p 0.2442 (120 cells), "
-                "p 0.2188 by training (4 of 6 below zero)",
-            ),
-        ),
-        (
-            ("e0ddd942", "ece8e51e"),
-            "BCE-UI5",
-            (
-                "(2,3) pooled: 28.77 - 26.80 = +1.98 [-1.05, +6.22], p 0.0150 (120 cells), "
-                "p 0.0938 by training (1 of 6 below zero)",
-                "(2.5,3.5) pooled: 19.04 - 13.93 = +5.12 [+1.28, +9.30], p 0.0002 (120 cells), "
-                "p 0.0312 by training (0 of 6 below zero)",
-            ),
-        ),
-        (
-            ("e0ddd942", "ece8e51e"),
-            "BCE-UI5-slow",
-            (
-                "(2,3) pooled: 28.77 - 27.44 = +1.33 [-1.26, +4.78], p 0.0690 (120 cells), "
-                "p 0.4062 by training (2 of 6 below zero)",
-                "(2.5,3.5) pooled: 19.04 - 14.29 = +4.75 [+0.88, +8.85], p 0.0002 (120 cells), "
-                "p 0.0312 by training (0 of 6 below zero)",
-            ),
-        ),
-        (
-            ("e0ddd942", "ece8e51e", "0e90c006"),
-            "BCE-UI5",
-            (
-                "(2,3) pooled: 28.63 - 26.48 = +2.15 [-0.76, +5.66], p 0.0027 (180 cells), "
-                "p 0.0117 by training (1 of 9 below zero)",
-                "(2.5,3.5) pooled: 18.73 - 13.54 = +5.19 [+1.59, +9.38], p 0.0002 (180 cells), "
-                "p 0.0039 by training (0 of 9 below zero)",
-            ),
-        ),
-        (
-            ("e0ddd942", "ece8e51e", "0e90c006"),
-            "BCE-UI5-slow",
-            (
-                "(2,3) pooled: 28.63 - 26.42 = +2.21 [-0.50, +5.72], p 0.0017 (180 cells), "
-                "p 0.0547 by training (2 of 9 below zero)",
-                "(2.5,3.5) pooled: 18.73 - 13.34 = +5.39 [+1.86, +9.43], p 0.0002 (180 cells), "
-                "p 0.0039 by training (0 of 9 below zero)",
-            ),
-        ),
-        (
-            ("5fcf6940", "92ef20bd", "a286f485"),
-            "BC",
-            (
-                "(2,3) pooled: 29.50 - 27.88 = +1.62 [-0.57, +4.42], p 0.0057 (180 cells), "
-                "p 0.0312 by training (1 of 9 below zero)",
-                "(2.5,3.5) pooled: 21.73 - 22.96 = -1.23 [-4.48, +1.73], p 0.0420 (180 cells), "
-                "p 0.1523 by training (5 of 9 below zero)",
-            ),
-        ),
-    ],
-    ids=[
-        "ensemble",
-        "control",
-        "new-tracks-ensemble",
-        "new-tracks-control",
-        "three-trainings-ensemble",
-        "three-trainings-control",
-        "seed-4000-three-trainings-bc",
-    ],
-)
-def test_the_cautious_pools_over_cm_vaes_cited_follow_from_the_kept_flights(
-    runs, model_b, lines, capsys
-):
-    """docs/studies.md's cautious model against BCE-UI5 and its control, pooled over CM-VAE
-    seeds 3 (on the seed-4000 tracks a study and its control's own run joined by +) and 4, on
-    each set of tracks, and over seeds 3, 4 and 5 (against BC too on the seed-4000 tracks, where
-    5fcf6940 flew BC)."""
-    script = analysis_script("paired_studies")
-    script.pooled("BCE-UI5-cautious", model_b, [kept_flights(run) for run in runs])
     printed = capsys.readouterr().out
     for line in lines:
         assert line in printed
@@ -741,6 +869,9 @@ def test_the_cautious_pools_over_cm_vaes_cited_follow_from_the_kept_flights(
         ("ce329ffb+6f6d9d1f", "1.035 over 83", "1.051 over 86"),
         ("1a1e07ff+67da852a", "1.042 over 89", "1.051 over 91"),
         ("ef02df46+f55b14a0", "1.039 over 75", "1.052 over 75"),
+        ("5e854388+7daf59c2", "1.059 over 82", None),  # the head fit: no control flown
+        ("44bf178e+b000dbae", "1.048 over 89", None),
+        ("bb05d481+f711f1b0", "1.050 over 86", None),
     ],
 )
 def test_the_lap_ratios_cited_follow_from_the_kept_flights(run, cautious, control, capsys):
@@ -749,7 +880,10 @@ def test_the_lap_ratios_cited_follow_from_the_kept_flights(run, cautious, contro
     analysis_script("paired_studies").lap_ratios("BCE-UI5", kept_flights(run))
     printed = capsys.readouterr().out.splitlines()
     assert f"BCE-UI5-cautious: {cautious} flights" in printed
-    assert f"BCE-UI5-slow: {control} flights" in printed
+    if control is None:
+        assert not any(line.startswith("BCE-UI5-slow") for line in printed)
+    else:
+        assert f"BCE-UI5-slow: {control} flights" in printed
     assert any(line.startswith("BCE-UI5: 1.000 over") for line in printed)
     with pytest.raises(SystemExit, match="'BC-nope' finished no flight"):
         analysis_script("paired_studies").lap_ratios("BC-nope", kept_flights(run))
@@ -789,58 +923,6 @@ def test_kept_tables_follow_from_the_kept_flights(flights):
         d = stats.paired_difference(cells_a, cells_b)
         kept = [float(row[k]) for k in ("mean", "ci_low", "ci_high", "p_value")]
         assert kept == pytest.approx([d.mean, d.low, d.high, d.p_value], abs=1e-3)
-
-
-@pytest.mark.parametrize(
-    "runs, lines",
-    [
-        (
-            HARDER_TRACK_RUNS[:3],
-            (
-                "(2,3) pooled: 25.49 - 27.87 = -2.38 [-5.57, -0.33], p 0.0002 (180 cells), "
-                "p 0.0039 by training (9 of 9 below zero)",
-                "(2.5,3.5) pooled: 20.62 - 23.29 = -2.68 [-5.60, -0.37], p 0.0002 (180 cells), "
-                "p 0.0039 by training (9 of 9 below zero)",
-            ),
-        ),
-        (
-            HARDER_TRACK_RUNS,
-            (
-                "(2,3) pooled: 26.02 - 28.03 = -2.00 [-4.63, -0.28], p 0.0002 (240 cells), "
-                "p 0.0007 by training (12 of 12 below zero)",
-                "(2.5,3.5) pooled: 21.06 - 23.27 = -2.21 [-4.83, -0.06], p 0.0002 (240 cells), "
-                "p 0.0007 by training (12 of 12 below zero)",
-            ),
-        ),
-        (
-            (*HARDER_TRACK_RUNS, "92ef20bd"),
-            (
-                "(2,3) pooled: 26.25 - 27.87 = -1.62 [-4.04, -0.16], p 0.0002 (300 cells), "
-                "p 0.0005 by training (14 of 15 below zero)",
-                "(2.5,3.5) pooled: 20.82 - 22.78 = -1.96 [-4.29, -0.03], p 0.0002 (300 cells), "
-                "p 0.0005 by training (14 of 15 below zero)",
-            ),
-        ),
-        (
-            (*HARDER_TRACK_RUNS, "92ef20bd", "a286f485"),
-            (
-                "(2,3) pooled: 26.34 - 27.88 = -1.54 [-3.70, -0.09], p 0.0002 (360 cells), "
-                "p 0.0002 by training (17 of 18 below zero)",
-                "(2.5,3.5) pooled: 20.72 - 23.13 = -2.41 [-4.96, -0.36], p 0.0002 (360 cells), "
-                "p 0.0005 by training (17 of 18 below zero)",
-            ),
-        ),
-    ],
-    ids=["three", "four", "five", "six"],
-)
-def test_the_pooled_figures_cited_follow_from_the_kept_flights(runs, lines, capsys):
-    """The three-, four- and five-training pools of docs/studies.md and the README (harder
-    tracks, nested bootstrap, sign flips by cell and by policy training), as they cite them."""
-    script = analysis_script("paired_studies")
-    script.pooled("BCE-UI5", "BC", [kept_flights(run) for run in runs])
-    printed = capsys.readouterr().out
-    for line in lines:
-        assert line in printed
 
 
 @pytest.fixture(scope="module")
