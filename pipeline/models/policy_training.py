@@ -15,6 +15,7 @@ from omegaconf import DictConfig
 from torch.utils.data import DataLoader, TensorDataset
 
 from pipeline import tracking
+from pipeline.choices import VarianceFit
 from pipeline.config import ConfigError, project_path, to_python
 from pipeline.data.datamodule import EpochSampler, own_generator
 from pipeline.data.dataset import images_to_tensor
@@ -58,7 +59,7 @@ def encode_dataset(
 NOT_IN_RUN_KEY = ("kinds", "propagation", "action", "unscented", "caution")
 # Keys added after trainings were stored, with the value those trainings had: left out of the
 # key at that value, so the stored trainings are still found (and reused) under it.
-KEYS_ADDED_LATER = {"variance_fit": "joint"}
+KEYS_ADDED_LATER = {"variance_fit": VarianceFit.joint}
 
 
 def run_key(kind: str, policy: dict, vae_run_id: str, data_hash: str, normalisation: dict) -> str:
