@@ -279,14 +279,46 @@ def test_a_training_is_keyed_by_what_shapes_its_weights_not_by_how_it_flies():
 
 def test_a_key_added_after_trainings_were_stored_finds_them_at_its_old_value():
     """policy.variance_fit came after the stored trainings: at `joint` (what they trained
-    with) the key is the one they were stored under, so they are reused, not retrained."""
+    with) the key is the one they were stored under, so they are reused, not retrained (a BC's
+    key holds every key of the policy group)."""
     from pipeline.config import load_config, to_python
     from pipeline.models.policy_training import KEYS_ADDED_LATER, run_key
 
     policy = to_python(load_config(["scale=smoke"]).policy)
     before = {k: v for k, v in policy.items() if k not in KEYS_ADDED_LATER}
     args = ("vae", "data", {"commands": 1})
-    assert run_key("ensemble", policy, *args) == run_key("ensemble", before, *args)
-    assert run_key("ensemble", {**policy, "variance_fit": "head"}, *args) != run_key(
-        "ensemble", before, *args
-    )
+    assert run_key("bc", policy, *args) == run_key("bc", before, *args)
+    assert run_key("bc", {**policy, "variance_fit": "head"}, *args) != run_key("bc", before, *args)
+
+
+def test_a_training_revision_retires_the_stored_trainings_of_its_kind_only():
+    """The keys the code before the revision (d8f8253) gave the smoke config: the BC's is
+    kept (its training did not change), the ensemble's is not (its members' initialisation
+    did), so no ensemble trained before is reused as if this code had trained it."""
+    from pipeline.config import load_config, to_python
+    from pipeline.models.policy_training import run_key
+
+    policy = to_python(load_config(["scale=smoke"]).policy)
+    args = ("vae", "data", {"commands": 1})
+    assert run_key("bc", policy, *args) == "2387c82c15610bea"
+    assert run_key("ensemble", policy, *args) != "0e6f7a580896c3a7"
+
+
+def test_each_member_is_initialised_as_nn_linear():
+    """Every member's weights and biases have nn.Linear's default distribution, drawn
+    independently per member: the members start as BC's net does, as far apart as separate
+    nets. Compared with torch's own nn.Linear by a two-sample Kolmogorov-Smirnov test."""
+    from scipy.stats import ks_2samp
+
+    from pipeline.models.policies import BatchedLinear
+
+    torch.manual_seed(0)
+    for fan_in, fan_out in ((10, 256), (256, 16), (16, 8)):
+        batched = BatchedLinear(5, fan_in, fan_out)
+        reference = [nn.Linear(fan_in, fan_out) for _ in range(5)]
+        for name in ("weight", "bias"):
+            ours = getattr(batched, name).detach().flatten().numpy()
+            theirs = torch.cat([getattr(r, name).detach().flatten() for r in reference]).numpy()
+            assert ks_2samp(ours, theirs).pvalue > 1e-3, (fan_in, fan_out, name)
+        first, second = batched.weight[0].detach(), batched.weight[1].detach()
+        assert not torch.equal(first, second)

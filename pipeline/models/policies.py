@@ -33,8 +33,11 @@ class BatchedLinear(nn.Module):
         super().__init__()
         self.weight = nn.Parameter(torch.empty(members, in_features, out_features))
         self.bias = nn.Parameter(torch.empty(members, 1, out_features))
-        bound = 1.0 / math.sqrt(in_features)  # nn.Linear's default initialisation, per member
-        nn.init.kaiming_uniform_(self.weight.transpose(1, 2), a=math.sqrt(5))
+        # nn.Linear's default initialisation, per member: weight and bias U(-b, b), b = 1/sqrt(in)
+        # (its kaiming_uniform_ with a = sqrt(5) reduces to that bound). Drawn directly, because
+        # kaiming_uniform_ on the (M, out, in) stack reads the fan-in as out x in.
+        bound = 1.0 / math.sqrt(in_features)
+        nn.init.uniform_(self.weight, -bound, bound)
         nn.init.uniform_(self.bias, -bound, bound)
 
     def forward(self, x: torch.Tensor, members: int | None = None) -> torch.Tensor:

@@ -60,16 +60,22 @@ NOT_IN_RUN_KEY = ("kinds", "propagation", "action", "unscented", "caution")
 # Keys added after trainings were stored, with the value those trainings had: left out of the
 # key at that value, so the stored trainings are still found (and reused) under it.
 KEYS_ADDED_LATER = {"variance_fit": VarianceFit.joint}
+# A kind's training revision: raised when a code change alters the weights trained from the
+# same settings, so that trainings stored before it are not reused. Counted from 0, left out of
+# the key, so the first trainings keep theirs. ensemble 1: the members initialised as nn.Linear
+# is (before, the fan-in was read as in x out, each weight 2.8-16x too small).
+TRAINING_REVISIONS = {"bc": 0, "ensemble": 1}
 
 
 def run_key(kind: str, policy: dict, vae_run_id: str, data_hash: str, normalisation: dict) -> str:
-    """What identifies a training: its kind, the policy settings that shape the weights, the
-    encoder's run, the data's content and the command ranges."""
+    """What identifies a training: its kind and its revision, the policy settings that shape the
+    weights, the encoder's run, the data's content and the command ranges."""
     trained = {
         k: v
         for k, v in policy.items()
         if k not in NOT_IN_RUN_KEY and KEYS_ADDED_LATER.get(k, object()) != v
     }
+    revision = {"revision": TRAINING_REVISIONS[kind]} if TRAINING_REVISIONS[kind] else {}
     return config_hash(
         json.dumps(
             {
@@ -78,6 +84,7 @@ def run_key(kind: str, policy: dict, vae_run_id: str, data_hash: str, normalisat
                 "vae": vae_run_id,
                 "data": data_hash,
                 "normalisation": normalisation,
+                **revision,
             },
             sort_keys=True,
         )
