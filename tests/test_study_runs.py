@@ -53,6 +53,7 @@ SEED_6 = {"paper": "6b06b5ae", "beta": "ef02df46", "cautious": "f55b14a0"}
 # model on the same ensembles; and each CM-VAE's BC (beside the paper's loss) and joint fit
 VARIANCE_HEAD = ("5e854388", "44bf178e", "bb05d481")
 VARIANCE_HEAD_CAUTIOUS = ("7daf59c2", "b000dbae", "f711f1b0")
+VARIANCE_HEAD_CONTROL = ("21508365", "a15753e1", "9a16edcf")  # BCE-UI5-slow, in runs of its own
 BC_BY_CM_VAE = (SEED_6["paper"], "dd3a12f2", "a286f485")
 JOINT_FIT_BY_CM_VAE = (SEED_6["beta"], "1a1e07ff", "ce329ffb")
 
@@ -72,6 +73,7 @@ def test_the_study_runs_cited_are_kept_whole():
         *SEED_6.values(),
         *VARIANCE_HEAD,
         *VARIANCE_HEAD_CAUTIOUS,
+        *VARIANCE_HEAD_CONTROL,
     }
     assert cited <= {p.parent.name for p in RUNS}
     for flights in RUNS:
@@ -390,7 +392,8 @@ def test_the_beta_nll_counts_cited_follow_from_the_kept_flights():
 
 def test_the_variance_head_counts_cited_follow_from_the_kept_flights():
     """docs/studies.md's "The variance kept out of the trunk": failed flights of 60 per level
-    of the head fit's BCE-UI5 and of the cautious model on it, CM-VAE seeds 6, 3 and 5."""
+    of the head fit's BCE-UI5, of the cautious model on it and of its control, CM-VAE seeds
+    6, 3 and 5."""
     failed = {
         (VARIANCE_HEAD[0], "BCE-UI5"): (10, 18),
         (VARIANCE_HEAD[1], "BCE-UI5"): (11, 17),
@@ -834,6 +837,42 @@ def pooled_lines(first: str, second: str) -> tuple[str, str]:
             ),
             id="variance-head-cautious-bc",
         ),
+        pytest.param(
+            "BCE-UI5-cautious",
+            "BCE-UI5-slow",
+            [f"{a}+{b}" for a, b in zip(VARIANCE_HEAD_CAUTIOUS, VARIANCE_HEAD_CONTROL)],
+            pooled_lines(
+                "28.97 - 28.22 = +0.76 [-1.78, +3.78], p 0.1892 (180 cells), "
+                "p 0.3281 by training (4 of 9 below zero)",
+                "23.87 - 23.45 = +0.42 [-2.00, +2.84], p 0.4861 (180 cells), "
+                "p 0.4258 by training (3 of 9 below zero)",
+            ),
+            id="variance-head-cautious-control",
+        ),
+        pytest.param(
+            "BCE-UI5-slow",
+            "BCE-UI5",
+            beside(VARIANCE_HEAD_CONTROL, *VARIANCE_HEAD),
+            pooled_lines(
+                "28.22 - 27.46 = +0.76 [-0.67, +2.50], p 0.0685 (180 cells), "
+                "p 0.1719 by training (2 of 9 below zero)",
+                "23.45 - 23.77 = -0.32 [-1.94, +0.92], p 0.3389 (180 cells), "
+                "p 0.4062 by training (4 of 9 below zero)",
+            ),
+            id="variance-head-control-ensemble",
+        ),
+        pytest.param(
+            "BCE-UI5-slow",
+            "BC",
+            beside(VARIANCE_HEAD_CONTROL, *BC_BY_CM_VAE),
+            pooled_lines(
+                "28.22 - 28.83 = -0.61 [-2.55, +0.81], p 0.2047 (180 cells), "
+                "p 0.3008 by training (5 of 9 below zero)",
+                "23.45 - 23.87 = -0.42 [-3.26, +2.44], p 0.4664 (180 cells), "
+                "p 0.5703 by training (5 of 9 below zero)",
+            ),
+            id="variance-head-control-bc",
+        ),
     ],
 )
 def test_the_pools_over_cm_vaes_cited_follow_from_the_kept_flights(
@@ -869,9 +908,10 @@ def test_the_pools_over_cm_vaes_cited_follow_from_the_kept_flights(
         ("ce329ffb+6f6d9d1f", "1.035 over 83", "1.051 over 86"),
         ("1a1e07ff+67da852a", "1.042 over 89", "1.051 over 91"),
         ("ef02df46+f55b14a0", "1.039 over 75", "1.052 over 75"),
-        ("5e854388+7daf59c2", "1.059 over 82", None),  # the head fit: no control flown
-        ("44bf178e+b000dbae", "1.048 over 89", None),
-        ("bb05d481+f711f1b0", "1.050 over 86", None),
+        ("5e854388+7daf59c2+21508365", "1.059 over 82", "1.052 over 87"),  # the head fit
+        ("44bf178e+b000dbae+a15753e1", "1.048 over 89", "1.051 over 92"),
+        ("bb05d481+f711f1b0+9a16edcf", "1.050 over 86", "1.051 over 84"),
+        ("5e854388", None, None),  # BCE-UI5 alone
     ],
 )
 def test_the_lap_ratios_cited_follow_from_the_kept_flights(run, cautious, control, capsys):
@@ -879,7 +919,10 @@ def test_the_lap_ratios_cited_follow_from_the_kept_flights(run, cautious, contro
     and its control fly), on the flights both finished; BCE-UI5 against itself is 1."""
     analysis_script("paired_studies").lap_ratios("BCE-UI5", kept_flights(run))
     printed = capsys.readouterr().out.splitlines()
-    assert f"BCE-UI5-cautious: {cautious} flights" in printed
+    if cautious is None:
+        assert not any(line.startswith("BCE-UI5-cautious") for line in printed)
+    else:
+        assert f"BCE-UI5-cautious: {cautious} flights" in printed
     if control is None:
         assert not any(line.startswith("BCE-UI5-slow") for line in printed)
     else:
