@@ -63,15 +63,18 @@ def test_eval_mlflow_layout(smoke_eval):
     assert "paper (1.5,2.5)" in table and "| BCE-UI3 |" in table
 
 
-def test_failure_auroc_is_logged_for_ensembles_that_failed(smoke_eval):
-    logged = {
-        key: s.failure_aurocs["failure_auroc_total"]
-        for key, s in smoke_eval["summary"].items()
-        if "failure_auroc_total" in s.failure_aurocs
-    }
-    assert logged, "no learned flight failed at smoke scale"
-    assert all(model.startswith("BCE") for model, _ in logged)  # BC's std is constant zero
-    assert all(0.0 <= v <= 1.0 for v in logged.values())
+def test_failure_auroc_is_logged_only_for_ensembles_that_failed(smoke_eval):
+    """A (model, level) logs failure AUROCs only if one of its flights failed and its score
+    varies: never BC (its std is constant zero), never a level flown through. The smoke models
+    may fail no flight at all (on 7a77390's code, with the members initialised as nn.Linear
+    is, none did), so the AUROC itself is tested on constructed flights below."""
+    summary = smoke_eval["summary"]
+    all_gates = summary[("expert", 0)].gates_cells.max()
+    for (model, level), s in summary.items():
+        if s.failure_aurocs:
+            assert model.startswith("BCE"), model
+            assert (s.gates_cells < all_gates).any(), (model, level)
+            assert all(0.0 <= v <= 1.0 for v in s.failure_aurocs.values())
 
 
 def flight_rows(endings, steps=90, hz=30.0, rise_s=None):

@@ -33,20 +33,23 @@ SAMPLES = 5  # N of BCE-UI5
 SEED = 0
 
 
-def full_run_id(client: mlflow.MlflowClient, experiment_id: str, prefix: str) -> str:
-    """The one ensemble training whose run id starts with `prefix`."""
-    runs = [
+def full_run_ids(client: mlflow.MlflowClient, experiment_id: str, prefixes: list[str]) -> list[str]:
+    """The one ensemble training whose run id starts with each prefix (one search for all)."""
+    trainings = [
         run.info.run_id
         for run in client.search_runs(
             [experiment_id],
             "tags.stage = 'train-ensemble' and tags.policy = 'ensemble'",
-            max_results=10_000,
+            max_results=50_000,
         )
-        if run.info.run_id.startswith(prefix)
     ]
-    if len(runs) != 1:
-        raise SystemExit(f"{len(runs)} ensemble runs start with {prefix!r}; give a longer id")
-    return runs[0]
+    found = []
+    for prefix in prefixes:
+        runs = [run_id for run_id in trainings if run_id.startswith(prefix)]
+        if len(runs) != 1:
+            raise SystemExit(f"{len(runs)} ensemble runs start with {prefix!r}; give a longer id")
+        found.append(runs[0])
+    return found
 
 
 def epochs(client: mlflow.MlflowClient, run_id: str) -> tuple[int, float, float]:
@@ -80,8 +83,7 @@ def main(prefixes: list[str]) -> None:
     experiment_id = tracking.setup(load_config())
     client = mlflow.MlflowClient()
     print("run      | kept epoch | val_mse | / lowest | disagreement mean | median | q0.9")
-    for prefix in prefixes:
-        run_id = full_run_id(client, experiment_id, prefix)
+    for run_id in full_run_ids(client, experiment_id, prefixes):
         kept, mse, ratio = epochs(client, run_id)
         score = spread(run_id)
         print(
