@@ -201,7 +201,9 @@ def test_fleets_of_two_fly_the_jobs_in_order_and_the_expert_as_alone(smoke_model
         if alone.job.model == "expert":
             assert np.array_equal(a, b)
         else:
-            np.testing.assert_allclose(a[:20], b[:20], atol=1e-4)
+            # the last-bit differences of the batched encoder grow with the policy's gain:
+            # 1.5e-4 m after 20 steps on 7a77390's smoke ensemble; another flight is cm away
+            np.testing.assert_allclose(a[:20], b[:20], atol=1e-3)
             assert together.series is not None and len(together.series["time"]) == len(b) - 1
         assert together.frames is not None and len(together.frames["images"]) == len(b) - 1
         assert np.allclose(together.frames["state"][:, :3], b[:-1])

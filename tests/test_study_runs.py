@@ -54,6 +54,8 @@ SEED_6 = {"paper": "6b06b5ae", "beta": "ef02df46", "cautious": "f55b14a0"}
 VARIANCE_HEAD = ("5e854388", "44bf178e", "bb05d481")
 VARIANCE_HEAD_CAUTIOUS = ("7daf59c2", "b000dbae", "f711f1b0")
 VARIANCE_HEAD_CONTROL = ("21508365", "a15753e1", "9a16edcf")  # BCE-UI5-slow, in runs of its own
+# the paper's loss retrained with the members initialised as nn.Linear is (7a77390), seeds 6, 3, 5
+MENDED_INIT = ("5b83f8b5", "c0dfe88c", "f782cead")
 BC_BY_CM_VAE = (SEED_6["paper"], "dd3a12f2", "a286f485")
 JOINT_FIT_BY_CM_VAE = (SEED_6["beta"], "1a1e07ff", "ce329ffb")
 
@@ -74,6 +76,7 @@ def test_the_study_runs_cited_are_kept_whole():
         *VARIANCE_HEAD,
         *VARIANCE_HEAD_CAUTIOUS,
         *VARIANCE_HEAD_CONTROL,
+        *MENDED_INIT,
     }
     assert cited <= {p.parent.name for p in RUNS}
     for flights in RUNS:
@@ -393,7 +396,8 @@ def test_the_beta_nll_counts_cited_follow_from_the_kept_flights():
 def test_the_variance_head_counts_cited_follow_from_the_kept_flights():
     """docs/studies.md's "The variance kept out of the trunk": failed flights of 60 per level
     of the head fit's BCE-UI5, of the cautious model on it and of its control, CM-VAE seeds
-    6, 3 and 5."""
+    6, 3 and 5; and of the paper's loss with the members initialised as nn.Linear is ("The
+    members initialised as nn.Linear is")."""
     failed = {
         (VARIANCE_HEAD[0], "BCE-UI5"): (10, 18),
         (VARIANCE_HEAD[1], "BCE-UI5"): (11, 17),
@@ -401,6 +405,12 @@ def test_the_variance_head_counts_cited_follow_from_the_kept_flights():
         (VARIANCE_HEAD_CAUTIOUS[0], "BCE-UI5-cautious"): (10, 24),
         (VARIANCE_HEAD_CAUTIOUS[1], "BCE-UI5-cautious"): (3, 19),
         (VARIANCE_HEAD_CAUTIOUS[2], "BCE-UI5-cautious"): (8, 19),
+        (VARIANCE_HEAD_CONTROL[0], "BCE-UI5-slow"): (8, 21),
+        (VARIANCE_HEAD_CONTROL[1], "BCE-UI5-slow"): (8, 17),
+        (VARIANCE_HEAD_CONTROL[2], "BCE-UI5-slow"): (12, 22),
+        (MENDED_INIT[0], "BCE-UI5"): (17, 27),
+        (MENDED_INIT[1], "BCE-UI5"): (9, 22),
+        (MENDED_INIT[2], "BCE-UI5"): (11, 22),
     }
     for (run, model), counts in failed.items():
         assert failed_per_level(run, model) == counts
@@ -872,6 +882,30 @@ def pooled_lines(first: str, second: str) -> tuple[str, str]:
                 "p 0.5703 by training (5 of 9 below zero)",
             ),
             id="variance-head-control-bc",
+        ),
+        pytest.param(
+            "BCE-UI5",
+            "BC",
+            beside(MENDED_INIT, *BC_BY_CM_VAE),
+            pooled_lines(
+                "26.39 - 28.83 = -2.44 [-6.40, +0.56], p 0.0002 (180 cells), "
+                "p 0.0117 by training (8 of 9 below zero)",
+                "22.06 - 23.87 = -1.81 [-3.99, -0.13], p 0.0005 (180 cells), "
+                "p 0.0039 by training (9 of 9 below zero)",
+            ),
+            id="mended-init-bc",
+        ),
+        pytest.param(
+            "BCE-UI5",
+            "BCE-UI5",
+            beside(MENDED_INIT, *BC_BY_CM_VAE),
+            pooled_lines(
+                "26.39 - 25.63 = +0.76 [-0.51, +3.06], p 0.0805 (180 cells), "
+                "p 0.1016 by training (3 of 9 below zero)",
+                "22.06 - 20.62 = +1.44 [-0.49, +3.99], p 0.0030 (180 cells), "
+                "p 0.0625 by training (3 of 9 below zero)",
+            ),
+            id="mended-init-old-init",
         ),
     ],
 )
