@@ -63,7 +63,7 @@ KEYS_ADDED_LATER = {"variance_fit": VarianceFit.joint}
 # A kind's training revision: raised when a code change alters the weights trained from the
 # same settings, so that trainings stored before it are not reused. Counted from 0, left out of
 # the key, so the first trainings keep theirs. ensemble 1: the members initialised as nn.Linear
-# is (before, the fan-in was read as in x out, each weight 2.8-16x too small).
+# is (before, the fan-in was read as out x in, each weight sqrt(out) = 2.8-16x too small).
 TRAINING_REVISIONS = {"bc": 0, "ensemble": 1}
 
 
