@@ -279,29 +279,81 @@ def test_a_training_is_keyed_by_what_shapes_its_weights_not_by_how_it_flies():
 
 def test_a_key_added_after_trainings_were_stored_finds_them_at_its_old_value():
     """policy.variance_fit came after the stored trainings: at `joint` (what they trained
-    with) the key is the one they were stored under, so they are reused, not retrained (a BC's
-    key holds every key of the policy group)."""
+    with) the key is the one they were stored under, so they are reused, not retrained."""
     from pipeline.config import load_config, to_python
     from pipeline.models.policy_training import KEYS_ADDED_LATER, run_key
 
     policy = to_python(load_config(["scale=smoke"]).policy)
     before = {k: v for k, v in policy.items() if k not in KEYS_ADDED_LATER}
     args = ("vae", "data", {"commands": 1})
-    assert run_key("bc", policy, *args) == run_key("bc", before, *args)
-    assert run_key("bc", {**policy, "variance_fit": "head"}, *args) != run_key("bc", before, *args)
+    for only in (True, False):
+        assert run_key("ensemble", policy, *args, kind_only=only) == run_key(
+            "ensemble", before, *args, kind_only=only
+        )
+    head = {**policy, "variance_fit": "head"}
+    assert run_key("ensemble", head, *args) != run_key("ensemble", before, *args)
+
+
+def test_a_kinds_key_ignores_the_settings_only_the_other_kind_reads():
+    """Retraining the ensemble another way reuses the BC (and the other way round); a setting
+    the kind reads names another training of it."""
+    from pipeline.config import load_config, to_python
+    from pipeline.models.policy_training import run_key
+
+    def key(kind: str, *overrides: str) -> str:
+        cfg = load_config(["scale=smoke", *overrides])
+        return run_key(kind, to_python(cfg.policy), "vae", "data", {"commands": 1})
+
+    ensemble_only = (
+        "policy.nll_beta=1.0",
+        "policy.variance_fit=head",
+        "policy.members=3",
+        "policy.epochs=7",
+        "policy.var_floor=0.01",
+        "policy.bootstrap=true",
+    )
+    bc_only = ("policy.bc_epochs=7", "policy.bc_latent=mean")
+    shared = ("policy.hidden=[8]", "policy.seed=1", "policy.lr=0.01")
+    for kind, others, own in (("bc", ensemble_only, bc_only), ("ensemble", bc_only, ensemble_only)):
+        base = key(kind)
+        for override in others:
+            assert key(kind, override) == base, (kind, override)
+        for override in (*own, *shared):
+            assert key(kind, override) != base, (kind, override)
+
+
+def test_a_training_stored_under_the_key_before_kind_only_is_reused(mlflow_store):
+    """Trainings stored before KIND_ONLY hold the other kind's keys in theirs: train-ensemble
+    looks them up under that key too, so they are reused, not retrained."""
+    from pipeline import tracking
+    from pipeline.config import load_config, to_python
+    from pipeline.models.policy_training import finished_training, run_key
+
+    cfg = load_config(["scale=smoke"])
+    policy = to_python(cfg.policy)
+    args = ("vae", "data", {"commands": 1})
+    key, stored_before = (run_key("bc", policy, *args, kind_only=only) for only in (True, False))
+    assert key != stored_before
+    with mlflow.start_run(
+        experiment_id=tracking.setup(cfg), tags={"stage": "train-ensemble", "scale": "smoke"}
+    ) as run:
+        mlflow.log_param("run_key", stored_before)
+    assert finished_training(cfg, key) is None
+    assert finished_training(cfg, key, stored_before).info.run_id == run.info.run_id
 
 
 def test_a_training_revision_retires_the_stored_trainings_of_its_kind_only():
-    """The keys the code before the revision (d8f8253) gave the smoke config: the BC's is
-    kept (its training did not change), the ensemble's is not (its members' initialisation
-    did), so no ensemble trained before is reused as if this code had trained it."""
+    """The keys the code before the revision (d8f8253) gave the smoke config, which held every
+    key of the policy group: the BC's is kept (its training did not change), the ensemble's is
+    not (its members' initialisation did), so no ensemble trained before is reused as if this
+    code had trained it."""
     from pipeline.config import load_config, to_python
     from pipeline.models.policy_training import run_key
 
     policy = to_python(load_config(["scale=smoke"]).policy)
     args = ("vae", "data", {"commands": 1})
-    assert run_key("bc", policy, *args) == "2387c82c15610bea"
-    assert run_key("ensemble", policy, *args) != "0e6f7a580896c3a7"
+    assert run_key("bc", policy, *args, kind_only=False) == "2387c82c15610bea"
+    assert run_key("ensemble", policy, *args, kind_only=False) != "0e6f7a580896c3a7"
 
 
 def test_each_member_is_initialised_as_nn_linear():

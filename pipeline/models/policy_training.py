@@ -11,6 +11,7 @@ import lightning as L
 import mlflow
 import numpy as np
 import torch
+from mlflow.entities import Run
 from omegaconf import DictConfig
 from torch.utils.data import DataLoader, TensorDataset
 
@@ -65,15 +66,34 @@ KEYS_ADDED_LATER = {"variance_fit": VarianceFit.joint}
 # the key, so the first trainings keep theirs. ensemble 1: the members initialised as nn.Linear
 # is (before, the fan-in was read as out x in, each weight sqrt(out) = 2.8-16x too small).
 TRAINING_REVISIONS = {"bc": 0, "ensemble": 1}
+# Keys of the policy group that one kind's training reads and the other's does not: left out of
+# the other kind's key, so that (say) policy.nll_beta=1.0 reuses the BC trained without it.
+KIND_ONLY = {
+    "bc": ("bc_epochs", "bc_latent"),
+    "ensemble": ("epochs", "members", "var_floor", "bootstrap", "nll_beta", "variance_fit"),
+}
 
 
-def run_key(kind: str, policy: dict, vae_run_id: str, data_hash: str, normalisation: dict) -> str:
-    """What identifies a training: its kind and its revision, the policy settings that shape the
-    weights, the encoder's run, the data's content and the command ranges."""
+def run_key(
+    kind: str,
+    policy: dict,
+    vae_run_id: str,
+    data_hash: str,
+    normalisation: dict,
+    *,
+    kind_only: bool = True,
+) -> str:
+    """What identifies a training: its kind and its revision, the policy settings that shape its
+    weights, the encoder's run, the data's content and the command ranges. `kind_only=False`
+    gives the key trainings were stored under before KIND_ONLY (2026-12-24), which held the
+    other kind's keys too."""
+    others = {k for other, keys in KIND_ONLY.items() if other != kind for k in keys}
     trained = {
         k: v
         for k, v in policy.items()
-        if k not in NOT_IN_RUN_KEY and KEYS_ADDED_LATER.get(k, object()) != v
+        if k not in NOT_IN_RUN_KEY
+        and not (kind_only and k in others)
+        and KEYS_ADDED_LATER.get(k, object()) != v
     }
     revision = {"revision": TRAINING_REVISIONS[kind]} if TRAINING_REVISIONS[kind] else {}
     return config_hash(
@@ -89,6 +109,15 @@ def run_key(kind: str, policy: dict, vae_run_id: str, data_hash: str, normalisat
             sort_keys=True,
         )
     )
+
+
+def finished_training(cfg: DictConfig, *keys: str) -> Run | None:
+    """The latest finished training stored under the first of `keys` that has one, or None."""
+    for key in dict.fromkeys(keys):
+        done = tracking.latest_finished_run(cfg, "train-ensemble", f"params.run_key = '{key}'")
+        if done is not None:
+            return done
+    return None
 
 
 def train_policies(cfg: DictConfig, parent_run_id: str | None = None) -> dict[str, str]:
@@ -121,13 +150,13 @@ def train_policies(cfg: DictConfig, parent_run_id: str | None = None) -> dict[st
     target = norm.normalise(columns["commands"])
     train_idx, val_idx = episode_split(episodes, policy["val_fraction"], policy["seed"])
     run_ids = {}
+    normalisation = to_python(cfg.normalisation)
     for kind in policy["kinds"]:
-        key = run_key(kind, policy, vae_run_id, data_hash, to_python(cfg.normalisation))
-        done = (
-            None
-            if cfg.force
-            else tracking.latest_finished_run(cfg, "train-ensemble", f"params.run_key = '{key}'")
+        key, stored_before = (
+            run_key(kind, policy, vae_run_id, data_hash, normalisation, kind_only=only)
+            for only in (True, False)
         )
+        done = None if cfg.force else finished_training(cfg, key, stored_before)
         if done is not None:
             print(
                 f"train-ensemble: reusing finished {kind} run {done.info.run_id} "
