@@ -56,6 +56,7 @@ VARIANCE_HEAD_CAUTIOUS = ("7daf59c2", "b000dbae", "f711f1b0")
 VARIANCE_HEAD_CONTROL = ("21508365", "a15753e1", "9a16edcf")  # BCE-UI5-slow, in runs of its own
 # the paper's loss retrained with the members initialised as nn.Linear is (7a77390), seeds 6, 3, 5
 MENDED_INIT = ("5b83f8b5", "c0dfe88c", "f782cead")
+TABLE1_RUNS = ("1f29474f", "2b4380db")  # the paper's levels: old members, then mended ones
 BC_BY_CM_VAE = (SEED_6["paper"], "dd3a12f2", "a286f485")
 JOINT_FIT_BY_CM_VAE = (SEED_6["beta"], "1a1e07ff", "ce329ffb")
 
@@ -65,7 +66,7 @@ def test_the_study_runs_cited_are_kept_whole():
     control's run flew one)."""
     cited = {
         "16cf23fa",
-        "1f29474f",
+        *TABLE1_RUNS,
         *HARDER_TRACK_RUNS,
         *CAUTION_RUNS,
         *BC_RUNS,
@@ -83,6 +84,26 @@ def test_the_study_runs_cited_are_kept_whole():
         assert (flights.parent / "table1.csv").is_file()
         models = {row["model"] for row in csv.DictReader(flights.open())}
         assert (flights.parent / "comparisons.csv").is_file() == (len(models) > 1)
+
+
+@pytest.mark.parametrize("run", TABLE1_RUNS)
+def test_the_issues_targets_hold_on_the_kept_table_1_runs(run):
+    """The README's claim, from each kept Table 1's flights: the expert flies 32 at every
+    paper level, every learned model >= 31 noise-free, BC and BCE-UI5 at least the paper's
+    figures at the noisy levels and the best learned model above the authors' 28.9 / 23.1."""
+    script = analysis_script("paired_studies")
+    path = str(RUNS[0].parents[1] / run / "flights.csv")
+
+    def mean(model: str, level: str) -> float:
+        cells, _ = script.cells_and_flights(script.flights(path, model)[level])
+        return stats.bootstrap_interval(cells).mean
+
+    learned = ("BC", "BCE-UI1", "BCE-UI3", "BCE-UI5")
+    assert [mean("expert", level) for level in ("(0,0)", "(1,2)", "(1.5,2.5)")] == [32.0] * 3
+    assert all(mean(model, "(0,0)") >= 31 for model in learned)
+    for level, bc, ensemble, best in (("(1,2)", 12, 20, 28.9), ("(1.5,2.5)", 7, 17, 23.1)):
+        assert mean("BC", level) >= bc and mean("BCE-UI5", level) >= ensemble
+        assert max(mean(model, level) for model in learned) > best
 
 
 @pytest.mark.parametrize(
