@@ -56,6 +56,7 @@ VARIANCE_HEAD_CAUTIOUS = ("7daf59c2", "b000dbae", "f711f1b0")
 VARIANCE_HEAD_CONTROL = ("21508365", "a15753e1", "9a16edcf")  # BCE-UI5-slow, in runs of its own
 # the paper's loss retrained with the members initialised as nn.Linear is (7a77390), seeds 6, 3, 5
 MENDED_INIT = ("5b83f8b5", "c0dfe88c", "f782cead")
+MENDED_HEAD = ("6f2bfe2b", "b7a1eb80", "543d80be")  # the head fit at beta = 1 on the mended members
 TABLE1_RUNS = ("1f29474f", "2b4380db")  # the paper's levels: old members, then mended ones
 BC_BY_CM_VAE = (SEED_6["paper"], "dd3a12f2", "a286f485")
 JOINT_FIT_BY_CM_VAE = (SEED_6["beta"], "1a1e07ff", "ce329ffb")
@@ -78,6 +79,7 @@ def test_the_study_runs_cited_are_kept_whole():
         *VARIANCE_HEAD_CAUTIOUS,
         *VARIANCE_HEAD_CONTROL,
         *MENDED_INIT,
+        *MENDED_HEAD,
     }
     assert cited <= {p.parent.name for p in RUNS}
     for flights in RUNS:
@@ -432,6 +434,9 @@ def test_the_variance_head_counts_cited_follow_from_the_kept_flights():
         (MENDED_INIT[0], "BCE-UI5"): (17, 27),
         (MENDED_INIT[1], "BCE-UI5"): (9, 22),
         (MENDED_INIT[2], "BCE-UI5"): (11, 22),
+        (MENDED_HEAD[0], "BCE-UI5"): (8, 20),
+        (MENDED_HEAD[1], "BCE-UI5"): (12, 17),
+        (MENDED_HEAD[2], "BCE-UI5"): (9, 19),
     }
     for (run, model), counts in failed.items():
         assert failed_per_level(run, model) == counts
@@ -927,6 +932,42 @@ def pooled_lines(first: str, second: str) -> tuple[str, str]:
                 "p 0.0625 by training (3 of 9 below zero)",
             ),
             id="mended-init-old-init",
+        ),
+        pytest.param(
+            "BCE-UI5",
+            "BC",
+            beside(MENDED_HEAD, *BC_BY_CM_VAE),
+            pooled_lines(
+                "28.32 - 28.83 = -0.51 [-2.42, +1.39], p 0.2944 (180 cells), "
+                "p 0.4102 by training (8 of 9 below zero)",
+                "23.96 - 23.87 = +0.09 [-1.61, +2.09], p 0.8500 (180 cells), "
+                "p 0.8750 by training (5 of 9 below zero)",
+            ),
+            id="mended-head-bc",
+        ),
+        pytest.param(
+            "BCE-UI5",
+            "BCE-UI5",
+            beside(MENDED_HEAD, *VARIANCE_HEAD),
+            pooled_lines(
+                "28.32 - 27.46 = +0.86 [-0.63, +3.00], p 0.0850 (180 cells), "
+                "p 0.1406 by training (3 of 9 below zero)",
+                "23.96 - 23.77 = +0.18 [-1.74, +2.09], p 0.6771 (180 cells), "
+                "p 0.7891 by training (5 of 9 below zero)",
+            ),
+            id="mended-head-old-head",
+        ),
+        pytest.param(
+            "BCE-UI5",
+            "BCE-UI5",
+            beside(MENDED_HEAD, *MENDED_INIT),
+            pooled_lines(
+                "28.32 - 26.39 = +1.93 [-0.99, +5.59], p 0.0017 (180 cells), "
+                "p 0.0625 by training (3 of 9 below zero)",
+                "23.96 - 22.06 = +1.90 [-0.27, +4.87], p 0.0017 (180 cells), "
+                "p 0.0078 by training (1 of 9 below zero)",
+            ),
+            id="mended-head-mended-paper-loss",
         ),
     ],
 )
