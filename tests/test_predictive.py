@@ -258,12 +258,15 @@ def test_caution_needs_an_ensemble_and_its_validation_frames():
 def test_a_study_is_of_the_kinds_its_models_mark_and_a_cautious_one_of_that_kind_alone():
     """Which latest study `make report` and `make figures` show as Table 1, the attitude table,
     the ladder and the cautious study: the cautious study flies BCE-UI5 as its reference and
-    must not replace the paper's Table 1."""
+    must not replace the paper's Table 1, nor must a study of BCE-UI5 alone (no BC beside it)."""
     from pipeline.models.predictive import study_kinds
 
     assert study_kinds({"expert", "BC", "BCE-UI1", "BCE-UI3", "BCE-UI5"}) == {"ranking"}
     assert study_kinds({"BC", "BC-pose", "BC-att"}) == {"ladder"}
     assert study_kinds({"BC-att", "BCE-UI5-att"}) == {"attitude"}
-    assert study_kinds({"BCE-UI5", "BCE-UI5-att"}) == {"ranking", "attitude"}
+    assert study_kinds({"BC", "BCE-UI1", "BC-pose-vel"}) == {"ranking", "ladder"}
+    assert study_kinds({"BCE-UI5"}) == set()
+    assert study_kinds({"BCE-UI5", "BCE-UI5-att"}) == set()
+    assert study_kinds({"BC", "BCE-UI5", "BC-att", "BCE-UI5-att"}) == {"ranking", "attitude"}
     assert study_kinds({"expert", "BC", "BCE-UI5", "BCE-UI5-cautious"}) == {"caution"}
     assert study_kinds({"expert", "BC"}) == set()

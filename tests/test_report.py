@@ -111,6 +111,34 @@ def test_figures_come_from_the_latest_runs(built, tmp_path):
     assert not list((tmp_path / "docs").glob(".*.tmp"))
 
 
+def test_figures_copy_what_is_found_and_leave_the_rest(mlflow_store, tmp_path, capsys):
+    """A store with a train-vae run alone (the README's pictures after `make train-vae`, or
+    after studies without `make eval`): its picture is replaced, the others stay as they were
+    and each is named with the make target that draws it."""
+    from pipeline import tracking
+    from pipeline.config import load_config
+
+    drawn = tmp_path / "figures" / "reconstructions.png"
+    drawn.parent.mkdir()
+    drawn.write_bytes(b"\x89PNG new")
+    with tracking.stage_run(load_config(["scale=smoke"]), "train-vae"):
+        mlflow.log_artifact(str(drawn), "figures")
+    docs = tmp_path / "docs"
+    docs.mkdir()
+    (docs / "reliability.png").write_bytes(b"\x89PNG old")
+    written = figures.main(["scale=smoke", f"report.figures={docs}"])
+    assert written == [str(docs / "reconstructions.png")]
+    assert (docs / "reconstructions.png").read_bytes() == b"\x89PNG new"
+    assert (docs / "reliability.png").read_bytes() == b"\x89PNG old"
+    assert sorted(path.name for path in docs.iterdir()) == [
+        "reconstructions.png",
+        "reliability.png",
+    ]
+    left = [line for line in capsys.readouterr().out.splitlines() if "left as it was" in line]
+    assert len(left) == len(figures.FIGURES) - 1
+    assert any("reliability.png" in line and "`make eval SCALE=smoke`" in line for line in left)
+
+
 def test_figures_without_runs_name_the_make_target(mlflow_store, tmp_path):
     with pytest.raises(StageInputError, match="run `make train-vae SCALE=smoke`"):
         figures.main(["scale=smoke", f"report.figures={tmp_path / 'docs'}"])

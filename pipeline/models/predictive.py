@@ -106,18 +106,21 @@ STUDY_KINDS = ("ranking", "attitude", "ladder", "caution")
 
 
 def study_kinds(models: set[str]) -> set[str]:
-    """The kinds of a study that flew `models` (`make study`: the paper's ensembles; `make
-    attitude`; `make ladder`; `make cautious`): a study that flew any model marking a kind is
-    of that kind, and one study can be several, except that a study of the cautious model is of
-    that kind alone: it flies BCE-UI5 as its reference, not as Table 1."""
-    marks = {
-        "ranking": {m.name for m in paper_models(1).values() if m.head == "ensemble"},
-        "attitude": {m.name for m in attitude_models(1).values() if m.head == "ensemble"},
-        "ladder": set(ladder_models(1)),
-        "caution": set(caution_models(1)),
+    """The kinds of a study that flew `models` (`make study`; `make attitude`; `make ladder`;
+    `make cautious`): one study can be several. A Table 1 (ranking, attitude) compares its
+    ensembles with its BC, so a study is one only if it flew that BC and at least one of those
+    ensembles: BCE-UI5 flown alone (the variance-fit studies of docs/studies.md) is no Table 1.
+    A study that flew any ladder (cautious) model is a ladder (cautious) study, and a study of
+    the cautious model is of that kind alone: it flies BC and BCE-UI5 as its references."""
+    if models & set(caution_models(1)):
+        return {"caution"}
+    tables = {"ranking": paper_models(1), "attitude": attitude_models(1)}
+    kinds = {
+        kind
+        for kind, specs in tables.items()
+        if {"bc", "ensemble"} <= {spec.head for spec in specs.values() if spec.name in models}
     }
-    kinds = {kind for kind in STUDY_KINDS if models & marks[kind]}
-    return {"caution"} if "caution" in kinds else kinds
+    return (kinds | {"ladder"}) if models & set(ladder_models(1)) else kinds
 
 
 def named_models(members: int) -> dict[str, ModelSpec]:

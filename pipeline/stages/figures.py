@@ -3,8 +3,10 @@ stages logged themselves), into report.figures (docs/figures/ by default).
 
 Usage: python -m pipeline.stages.figures [scale=default]
 Each picture comes from the newest finished top-level run of its stage that logged it (the
-Table 1 pictures from the latest `make study` of the paper's models, else the latest eval); a
-stage not yet run is named with its make target and nothing is written.
+Table 1 pictures from the latest `make study` of the paper's models, else the latest eval). A
+picture whose stage has not run at this scale is left as it is, named with its make target (a
+store of studies alone still refreshes the Table 1 pictures); a store with none of them is an
+error and nothing is written.
 """
 
 from __future__ import annotations
@@ -50,32 +52,44 @@ def newest_with(cfg: DictConfig, where: tuple[str, ...], artifact: str) -> Run |
     return next((run for run in runs if tracking.has_artifact(run, artifact)), None)
 
 
-def sources(cfg: DictConfig) -> list[tuple[str, str, str]]:
-    """(file name, run id, artifact path) of every figure; one not found is an error."""
-    found = []
+def missing(name: str, where: tuple[str, ...], artifact: str, target: str, scale: str) -> str:
+    return (
+        f"{name} needs a finished {' or '.join(where)} run at scale {scale!r} that logged "
+        f"{artifact}; run `{target} SCALE={scale}`"
+    )
+
+
+def sources(cfg: DictConfig) -> tuple[list[tuple[str, str, str]], list[str]]:
+    """(file name, run id, artifact path) of every figure found, and why each other one is
+    not; none found is an error."""
+    found, absent = [], []
     for name, where, artifact, target in FIGURES:
         run = newest_with(cfg, where, artifact)
         if run is None:
-            raise StageInputError(
-                f"{name} needs a finished {' or '.join(where)} run at scale "
-                f"{cfg.scale.name!r} that logged {artifact}; run `{target} SCALE={cfg.scale.name}`"
-            )
-        found.append((name, run.info.run_id, artifact))
-    return found
+            absent.append(missing(name, where, artifact, target, cfg.scale.name))
+        else:
+            found.append((name, run.info.run_id, artifact))
+    if not found:
+        raise StageInputError(absent[0])
+    return found, absent
 
 
 def main(overrides: list[str]) -> list[str]:
-    """Copy every figure into report.figures (each file replaced atomically); returns paths."""
+    """Copy every figure found into report.figures (each file replaced atomically); returns
+    the paths written."""
     cfg = load_config(overrides)
+    found, absent = sources(cfg)
     out = ensure_writable_dir(project_path(cfg.report.figures))
     written = []
-    for name, run_id, artifact in sources(cfg):
+    for name, run_id, artifact in found:
         local = mlflow.artifacts.download_artifacts(run_id=run_id, artifact_path=artifact)
         partial = out / f".{name}.tmp"
         shutil.copyfile(local, partial)
         os.replace(partial, out / name)
         written.append(str(out / name))
         print(f"figures: {out / name} from run {run_id} ({artifact})")
+    for reason in absent:
+        print(f"figures: left as it was: {reason}")
     return written
 
 
