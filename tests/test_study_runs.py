@@ -419,8 +419,9 @@ def test_the_beta_nll_counts_cited_follow_from_the_kept_flights():
 def test_the_variance_head_counts_cited_follow_from_the_kept_flights():
     """docs/studies.md's "The variance kept out of the trunk": failed flights of 60 per level
     of the head fit's BCE-UI5, of the cautious model on it and of its control, CM-VAE seeds
-    6, 3 and 5; and of the paper's loss with the members initialised as nn.Linear is ("The
-    members initialised as nn.Linear is")."""
+    6, 3 and 5; of the paper's loss with the members initialised as nn.Linear is ("The
+    members initialised as nn.Linear is"); and of the head fit on those members ("Table 1
+    again on the mended members, then the head fit on them")."""
     failed = {
         (VARIANCE_HEAD[0], "BCE-UI5"): (10, 18),
         (VARIANCE_HEAD[1], "BCE-UI5"): (11, 17),
