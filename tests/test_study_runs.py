@@ -57,6 +57,7 @@ VARIANCE_HEAD_CONTROL = ("21508365", "a15753e1", "9a16edcf")  # BCE-UI5-slow, in
 # the paper's loss retrained with the members initialised as nn.Linear is (7a77390), seeds 6, 3, 5
 MENDED_INIT = ("5b83f8b5", "c0dfe88c", "f782cead")
 MENDED_HEAD = ("6f2bfe2b", "b7a1eb80", "543d80be")  # the head fit at beta = 1 on the mended members
+MENDED_HEAD_CAUTION = "9ce50133"  # the cautious model and its control on MENDED_HEAD[0] (seed 6)
 TABLE1_RUNS = ("1f29474f", "2b4380db")  # the paper's levels: old members, then mended ones
 BC_BY_CM_VAE = (SEED_6["paper"], "dd3a12f2", "a286f485")
 JOINT_FIT_BY_CM_VAE = (SEED_6["beta"], "1a1e07ff", "ce329ffb")
@@ -80,6 +81,7 @@ def test_the_study_runs_cited_are_kept_whole():
         *VARIANCE_HEAD_CONTROL,
         *MENDED_INIT,
         *MENDED_HEAD,
+        MENDED_HEAD_CAUTION,
     }
     assert cited <= {p.parent.name for p in RUNS}
     for flights in RUNS:
@@ -316,6 +318,46 @@ def test_studies_flown_again_fly_fa5c217e_s_flights_to_the_digit(run, models, co
                 "(2.5,3.5): 21.38 - 23.53 = -2.15 [-6.68, +2.00], p 0.0935 (60 cells)",
             ),
         ),
+        (
+            MENDED_HEAD_CAUTION,
+            "BCE-UI5-cautious",
+            MENDED_HEAD[0],
+            "BCE-UI5",
+            (
+                "(2,3): 27.68 - 29.15 = -1.47 [-6.22, +2.55], p 0.2044 (60 cells)",
+                "(2.5,3.5): 22.20 - 23.07 = -0.87 [-4.10, +1.80], p 0.3722 (60 cells)",
+            ),
+        ),
+        (
+            MENDED_HEAD_CAUTION,
+            "BCE-UI5-cautious",
+            SEED_6["paper"],
+            "BC",
+            (
+                "(2,3): 27.68 - 30.08 = -2.40 [-7.43, +1.43], p 0.0492 (60 cells)",
+                "(2.5,3.5): 22.20 - 23.53 = -1.33 [-4.15, +1.40], p 0.1125 (60 cells)",
+            ),
+        ),
+        (
+            MENDED_HEAD_CAUTION,
+            "BCE-UI5-slow",
+            MENDED_HEAD[0],
+            "BCE-UI5",
+            (
+                "(2,3): 29.43 - 29.15 = +0.28 [-1.70, +2.88], p 0.7513 (60 cells)",
+                "(2.5,3.5): 22.32 - 23.07 = -0.75 [-4.20, +2.20], p 0.5214 (60 cells)",
+            ),
+        ),
+        (
+            MENDED_HEAD_CAUTION,
+            "BCE-UI5-slow",
+            SEED_6["paper"],
+            "BC",
+            (
+                "(2,3): 29.43 - 30.08 = -0.65 [-3.63, +1.70], p 0.4716 (60 cells)",
+                "(2.5,3.5): 22.32 - 23.53 = -1.22 [-5.43, +2.85], p 0.3489 (60 cells)",
+            ),
+        ),
     ],
     ids=[
         "cautious-slow",
@@ -336,6 +378,10 @@ def test_studies_flown_again_fly_fa5c217e_s_flights_to_the_digit(run, models, co
         "seed-6-cautious-bc",
         "seed-6-cautious-ensemble",
         "seed-6-control-bc",
+        "mended-head-cautious-ensemble",
+        "mended-head-cautious-bc",
+        "mended-head-control-ensemble",
+        "mended-head-control-bc",
     ],
 )
 def test_the_paired_figures_cited_follow_from_the_kept_flights(
@@ -421,7 +467,8 @@ def test_the_variance_head_counts_cited_follow_from_the_kept_flights():
     of the head fit's BCE-UI5, of the cautious model on it and of its control, CM-VAE seeds
     6, 3 and 5; of the paper's loss with the members initialised as nn.Linear is ("The
     members initialised as nn.Linear is"); and of the head fit on those members ("Table 1
-    again on the mended members, then the head fit on them")."""
+    again on the mended members, then the head fit on them"), with the cautious model and its
+    control on seed 6's ("The cautious model on the mended head fit")."""
     failed = {
         (VARIANCE_HEAD[0], "BCE-UI5"): (10, 18),
         (VARIANCE_HEAD[1], "BCE-UI5"): (11, 17),
@@ -438,6 +485,8 @@ def test_the_variance_head_counts_cited_follow_from_the_kept_flights():
         (MENDED_HEAD[0], "BCE-UI5"): (8, 20),
         (MENDED_HEAD[1], "BCE-UI5"): (12, 17),
         (MENDED_HEAD[2], "BCE-UI5"): (9, 19),
+        (MENDED_HEAD_CAUTION, "BCE-UI5-cautious"): (13, 27),
+        (MENDED_HEAD_CAUTION, "BCE-UI5-slow"): (8, 23),
     }
     for (run, model), counts in failed.items():
         assert failed_per_level(run, model) == counts
@@ -970,6 +1019,30 @@ def pooled_lines(first: str, second: str) -> tuple[str, str]:
             ),
             id="mended-head-mended-paper-loss",
         ),
+        pytest.param(
+            "BCE-UI5-cautious",
+            "BCE-UI5",
+            beside((MENDED_HEAD_CAUTION,), MENDED_HEAD[0]),
+            pooled_lines(
+                "27.68 - 29.15 = -1.47 [-6.18, +2.45], p 0.2044 (60 cells), "
+                "p 0.7500 by training (2 of 3 below zero)",
+                "22.20 - 23.07 = -0.87 [-4.10, +1.90], p 0.3722 (60 cells), "
+                "p 0.7500 by training (2 of 3 below zero)",
+            ),
+            id="mended-head-cautious-ensemble-by-training",
+        ),
+        pytest.param(
+            "BCE-UI5-cautious",
+            "BCE-UI5-slow",
+            (MENDED_HEAD_CAUTION,),
+            pooled_lines(
+                "27.68 - 29.43 = -1.75 [-6.12, +1.53], p 0.0925 (60 cells), "
+                "p 0.2500 by training (3 of 3 below zero)",
+                "22.20 - 22.32 = -0.12 [-4.50, +4.02], p 0.9385 (60 cells), "
+                "p 1.0000 by training (1 of 3 below zero)",
+            ),
+            id="mended-head-cautious-control-by-training",
+        ),
     ],
 )
 def test_the_pools_over_cm_vaes_cited_follow_from_the_kept_flights(
@@ -1008,6 +1081,7 @@ def test_the_pools_over_cm_vaes_cited_follow_from_the_kept_flights(
         ("5e854388+7daf59c2+21508365", "1.059 over 82", "1.052 over 87"),  # the head fit
         ("44bf178e+b000dbae+a15753e1", "1.048 over 89", "1.051 over 92"),
         ("bb05d481+f711f1b0+9a16edcf", "1.050 over 86", "1.051 over 84"),
+        (f"{MENDED_HEAD[0]}+{MENDED_HEAD_CAUTION}", "1.054 over 77", "1.051 over 85"),
         ("5e854388", None, None),  # BCE-UI5 alone
     ],
 )
