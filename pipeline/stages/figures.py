@@ -3,10 +3,10 @@ stages logged themselves), into report.figures (docs/figures/ by default).
 
 Usage: python -m pipeline.stages.figures [scale=default]
 Each picture comes from the newest finished top-level run of its stage that logged it (the
-Table 1 pictures from the latest `make study` of the paper's models, else the latest eval). A
-picture whose stage has not run at this scale is left as it is, named with its make target (a
-store of studies alone still refreshes the Table 1 pictures); a store with none of them is an
-error and nothing is written.
+Table 1 pictures from the latest `make study` that flew BC beside one of the paper's
+ensembles, else the latest eval). A picture whose stage has not run at this scale is left as
+it is, named with its make target (a store of studies alone still refreshes the Table 1
+pictures); a store with none of them is an error and nothing is written.
 """
 
 from __future__ import annotations
@@ -53,6 +53,7 @@ def newest_with(cfg: DictConfig, where: tuple[str, ...], artifact: str) -> Run |
 
 
 def missing(name: str, where: tuple[str, ...], artifact: str, target: str, scale: str) -> str:
+    """Why a figure was not found, naming the make target that draws it."""
     return (
         f"{name} needs a finished {' or '.join(where)} run at scale {scale!r} that logged "
         f"{artifact}; run `{target} SCALE={scale}`"
