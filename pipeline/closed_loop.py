@@ -159,6 +159,18 @@ class Comparison:
     ci_high: float
     p_value: float
 
+    @classmethod
+    def of(cls, comparison: str, level: str, d: stats.PairedDifference) -> Comparison:
+        """The row of a paired difference, rounded as the tables print it."""
+        return cls(
+            comparison,
+            level,
+            round(d.mean, 3),
+            round(d.low, 3),
+            round(d.high, 3),
+            round(d.p_value, 4),
+        )
+
     def metrics(self) -> dict[str, float]:
         key = "diff_" + self.comparison.replace(" - ", "_minus_") + "_" + self.level
         key = key.replace("(", "").replace(")", "").replace(",", "_")
@@ -181,16 +193,7 @@ def comparisons(
             d = stats.paired_difference(
                 summary[(a, level)].gates_cells, summary[(b, level)].gates_cells
             )
-            rows.append(
-                Comparison(
-                    f"{a} - {b}",
-                    level_name(noise),
-                    round(d.mean, 3),
-                    round(d.low, 3),
-                    round(d.high, 3),
-                    round(d.p_value, 4),
-                )
-            )
+            rows.append(Comparison.of(f"{a} - {b}", level_name(noise), d))
     return rows
 
 

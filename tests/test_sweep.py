@@ -1,9 +1,13 @@
-"""The sweep: parser errors before any run, and a real smoke sweep as nested MLflow runs."""
+"""The sweep: parser errors before any run, pairing combinations that fly the same tracks, and a
+real smoke sweep as nested MLflow runs."""
+
+from types import SimpleNamespace
 
 import mlflow
+import numpy as np
 import pytest
 
-from pipeline.config import ConfigError
+from pipeline.config import ConfigError, load_config
 from pipeline.errors import StageInputError
 from pipeline.stages import sweep
 from tests.conftest import tracking_uri
@@ -81,6 +85,47 @@ def test_wrong_type_fails_before_any_run(mlflow_store):
     assert mlflow.search_runs(search_all_experiments=True, output_format="list") == []
 
 
+def _result(cells_by_model: dict, levels=((1.0, 2.0),)) -> SimpleNamespace:
+    """What `paired_rows` reads of an EvalResult: each (model, level)'s cells, the levels."""
+    summary = {
+        (model, 0): SimpleNamespace(gates_cells=np.asarray(cells, dtype=float))
+        for model, cells in cells_by_model.items()
+    }
+    return SimpleNamespace(summary=summary, levels=list(levels))
+
+
+def test_later_combinations_pair_with_the_first_on_the_same_tracks_only():
+    rng = np.random.default_rng(0)
+    base = rng.integers(0, 33, size=(1, 12)).astype(float)
+    results = [
+        ("eval.samples=1", "tracks A", _result({"BCE": base})),
+        ("eval.samples=3", "tracks A", _result({"BCE": base + 2.0})),  # a shifted copy
+        ("eval.samples=5", "tracks A", _result({"BCE": base, "BC": base})),  # identical; BC new
+        ("track.radius_noise=2", "tracks B", _result({"BCE": base + 9.0})),  # other tracks
+    ]
+    rows = sweep.paired_rows(results)
+    assert [r.comparison for r in rows] == [
+        "BCE eval.samples=3 - BCE eval.samples=1",
+        "BCE eval.samples=5 - BCE eval.samples=1",
+    ]
+    shifted, same = rows
+    assert shifted.mean == 2.0 and shifted.ci_low == 2.0 and shifted.p_value < 0.01
+    assert same.mean == 0.0 and same.p_value == 1.0 and shifted.level == "(1,2)"
+    assert sweep.paired_rows(results[:1]) == []
+
+
+def test_a_noise_sweep_flies_other_tracks_and_a_samples_sweep_the_same():
+    overrides = ["scale=smoke"]
+    swept = sweep.parse_params(["samples=1,3", "track.radius_noise=0.5,1.0"], overrides)
+    keys = {}
+    for samples in swept["eval.samples"]:
+        for noise in swept["track.radius_noise"]:
+            combo = sweep.combination_overrides(swept, (samples, noise), overrides)
+            keys[(samples[1], noise[1])] = sweep.flights_key(load_config(combo))
+    assert keys[(1, 0.5)] == keys[(3, 0.5)] and keys[(1, 1.0)] == keys[(3, 1.0)]
+    assert keys[(1, 0.5)] != keys[(1, 1.0)]
+
+
 def test_smoke_sweep_nests_children(smoke_models):
     with tracking_uri(smoke_models["uri"]):
         result = sweep.main(
@@ -110,3 +155,9 @@ def test_smoke_sweep_nests_children(smoke_models):
         ["| 1", "BCE", "(0,0)"],
         ["| 2", "BCE", "(0,0)"],
     ]
+    # the same tracks and seeds: the mean of the differences is the difference of the means
+    (paired,) = result["paired"]
+    one, two = (r["gates_mean"] for r in result["rows"])
+    assert paired.comparison == "BCE eval.samples=2 - BCE eval.samples=1"
+    assert paired.mean == pytest.approx(two - one, abs=1e-3)
+    assert {"sweep_paired.md", "sweep_paired.csv"} <= artifacts

@@ -7,7 +7,8 @@ Values use Hydra's override grammar (`a,b,c`, `range(1,4)`, `choice(...)`, lists
 `samples` and `members` are short for eval.samples and eval.members and fly the generic BCE
 model (N samples, the first M trained members: no retraining); eval.models, if you set it, must
 then include BCE. Sweeping track.radius_noise or track.height_noise flies that one noise level.
-Several --param flags make a grid.
+Several --param flags make a grid. Each combination is paired, flight by flight, with the
+grid's first one where the two fly the same tracks (sweep_paired.md / .csv).
 """
 
 from __future__ import annotations
@@ -25,8 +26,8 @@ from hydra.core.override_parser.overrides_parser import OverridesParser
 from hydra.errors import HydraException
 from omegaconf import OmegaConf
 
-from pipeline import cli, closed_loop, tables, tracking
-from pipeline.config import ConfigError, load_config
+from pipeline import cli, closed_loop, stats, tables, tracking
+from pipeline.config import ConfigError, as_dict, load_config, to_python
 from pipeline.plotting import plt, save
 from pipeline.stats import Interval
 
@@ -115,6 +116,7 @@ def main(argv: list[str]) -> dict:
         closed_loop.load_trained(cfg, specs)
     cfg = load_config(overrides)
     rows = []
+    results = []
     with tracking.stage_run(cfg, "sweep", tags={"swept_keys": ",".join(swept)}) as parent:
         mlflow.log_param("sweep.grid", str({k: [t for t, _ in v] for k, v in swept.items()}))
         for index, (values, combo) in enumerate(zip(grid, combos)):
@@ -125,6 +127,7 @@ def main(argv: list[str]) -> dict:
             result = closed_loop.evaluate(
                 cfg, "eval", closed_loop.Protocol.of_eval(cfg), parent_run_id=parent.info.run_id
             )
+            results.append((shown, flights_key(cfg), result))
             client = mlflow.MlflowClient()
             for key, (text, _) in zip(swept, values):
                 client.log_param(result.run_id, f"sweep.{key}", text)
@@ -145,10 +148,54 @@ def main(argv: list[str]) -> dict:
             md, csv, table = tables.write_table(
                 summary_rows(rows, list(swept)), Path(tmp), "sweep_summary", csv_rows=rows
             )
-            for path in (md, csv, sweep_plot(rows, list(swept), Path(tmp) / "sweep_gates.png")):
+            paths = [md, csv, sweep_plot(rows, list(swept), Path(tmp) / "sweep_gates.png")]
+            paired = paired_rows(results)
+            if paired:
+                *paired_paths, paired_table = tables.write_table(paired, Path(tmp), "sweep_paired")
+                paths += paired_paths
+            for path in paths:
                 mlflow.log_artifact(str(path))
         print(table)
-    return {"run_id": parent.info.run_id, "rows": rows}
+        if paired:
+            print(f"Paired with the first combination ({results[0][0]}), same tracks and seeds:\n")
+            print(paired_table)
+    return {"run_id": parent.info.run_id, "rows": rows, "paired": paired}
+
+
+def flights_key(cfg) -> str:
+    """What fixes the tracks and seeds a combination flies: two combinations that agree on it
+    fly the same flights, so their gates pair cell by cell."""
+    fixed = {
+        "track": as_dict(cfg.track),
+        "levels": to_python(cfg.eval.levels),
+        "protocol": [cfg.eval.tracks, cfg.eval.trials, cfg.eval.seed],
+    }
+    return repr(sorted(fixed.items()))
+
+
+def paired_rows(
+    results: list[tuple[str, str, closed_loop.EvalResult]],
+) -> list[closed_loop.Comparison]:
+    """Every later combination minus the first (`pipeline.stats.paired_difference`), per model
+    and level that both flew, where the two fly the same tracks (`flights_key`); a sweep of the
+    tracks themselves (noise, levels, seeds) has nothing to pair and gives no rows."""
+    if len(results) < 2:
+        return []
+    baseline, baseline_key, first = results[0]
+    rows = []
+    for shown, key, result in results[1:]:
+        if key != baseline_key:
+            continue
+        for (model, level), summary in result.summary.items():
+            if (model, level) not in first.summary:
+                continue
+            d = stats.paired_difference(
+                summary.gates_cells, first.summary[(model, level)].gates_cells
+            )
+            name = f"{model} {shown} - {model} {baseline}"
+            level_text = closed_loop.level_name(result.levels[level])
+            rows.append(closed_loop.Comparison.of(name, level_text, d))
+    return rows
 
 
 def summary_rows(rows: list[dict], keys: list[str]) -> list[dict[str, str]]:
