@@ -2,6 +2,7 @@
 
 import csv
 import re
+from pathlib import Path
 
 import mlflow
 import pytest
@@ -139,6 +140,29 @@ def test_paired_studies_script_pools_runs_and_refuses_other_tracks(smoke_study, 
             writer.writerows(rows)
         with pytest.raises(SystemExit, match="flew other tracks than"):
             script.pooled("BCE-UI1", "BC", [str(kept), str(other)])
+
+
+def test_same_flights_tells_a_rerun_from_another_model(tmp_path, capsys):
+    """`--same` on a kept study: BC against itself is every flight; a copy with one end position
+    moved by a millimetre loses that flight; BC against BCE-UI5 (which also passes every gate
+    there, on other paths) is none."""
+    script = analysis_script("paired_studies")
+    kept = str(Path(__file__).parents[1] / "docs" / "study-runs" / "2b4380db" / "flights.csv")
+    assert script.same_flights(kept, "BC", kept, "BC") == (180, 180)
+    with open(kept) as file:
+        rows = list(csv.DictReader(file))
+    moved = next(r for r in rows if r["model"] == "BC")
+    moved["end_lateral_m"] = f"{float(moved['end_lateral_m']) + 0.001:.3f}"
+    copy = tmp_path / "flights.csv"
+    with copy.open("w", newline="") as file:
+        writer = csv.DictWriter(file, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    assert script.same_flights(str(copy), "BC", kept, "BC") == (179, 180)
+    assert script.same_flights(kept, "BCE-UI5", kept, "BC") == (0, 180)
+    assert (
+        "BC of 2b4380db = BC of 2b4380db: 180 of 180 flights identical" in capsys.readouterr().out
+    )
 
 
 @pytest.mark.parametrize(

@@ -24,12 +24,16 @@ Three uses:
 - `--laps REFERENCE RUN`: how much slower each model of a run flies than REFERENCE, its total
   lap time over REFERENCE's on the flights both finished (the same seed, level, track and
   trial), as the cautious model and its matched-speed control are compared.
+- `--same RUN_A MODEL_A RUN_B MODEL_B`: how many of MODEL_A's flights are MODEL_B's to the
+  last recorded digit (every column of flights.csv but the model and the node), as a sweep's
+  combination is checked against the eval flight that the same seeds must reproduce.
 A RUN may be several joined by `+` (`5fcf6940+0072ada1`: a study and its control, flown in a
 run of its own on the same tracks), read as one.
 
 Usage: .venv/bin/python docs/analysis/paired_studies.py RUN_A MODEL_A RUN_B MODEL_B
        .venv/bin/python docs/analysis/paired_studies.py --pool MODEL_A MODEL_B RUN[,RUN_B] ...
        .venv/bin/python docs/analysis/paired_studies.py --laps REFERENCE RUN
+       .venv/bin/python docs/analysis/paired_studies.py --same RUN_A MODEL_A RUN_B MODEL_B
 """
 
 import csv
@@ -203,12 +207,35 @@ def lap_ratios(reference: str, source: str) -> None:
             print(f"{model}: {ratio:.3f} over {len(both)} flights")
 
 
+def same_flights(run_a: str, model_a: str, run_b: str, model_b: str) -> tuple[int, int]:
+    """(identical, flown): MODEL_A's flights that equal MODEL_B's flight with the same seeds in
+    every column but the model and the node (the machine that flew it), of all MODEL_A flew."""
+    ignored = {"model", "node"}
+    by_flight = {
+        (r["level"], *(r[k] for k in SAME_FLIGHTS)): r
+        for levels in flights(run_b, model_b).values()
+        for r in levels
+    }
+    rows = [r for levels in flights(run_a, model_a).values() for r in levels]
+    identical = 0
+    for r in rows:
+        other = by_flight.get((r["level"], *(r[k] for k in SAME_FLIGHTS)))
+        identical += other is not None and all(r[k] == other[k] for k in r.keys() - ignored)
+    print(
+        f"{model_a} of {run_name(run_a)} = {model_b} of {run_name(run_b)}: "
+        f"{identical} of {len(rows)} flights identical"
+    )
+    return identical, len(rows)
+
+
 if __name__ == "__main__":
     if sys.argv[1:2] == ["--pool"] and len(sys.argv) >= 5:
         pooled(sys.argv[2], sys.argv[3], sys.argv[4:])
     elif sys.argv[1:2] == ["--laps"] and len(sys.argv) == 4:
         lap_ratios(sys.argv[2], sys.argv[3])
-    elif len(sys.argv) == 5 and sys.argv[1] not in ("--pool", "--laps"):
+    elif sys.argv[1:2] == ["--same"] and len(sys.argv) == 6:
+        same_flights(*sys.argv[2:])
+    elif len(sys.argv) == 5 and not sys.argv[1].startswith("--"):
         main(*sys.argv[1:])
     else:
-        raise SystemExit("\n".join(__doc__.strip().splitlines()[-2:]))
+        raise SystemExit(__doc__[__doc__.index("Usage:") :].strip())
