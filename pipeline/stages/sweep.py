@@ -168,7 +168,7 @@ def flights_key(cfg) -> str:
     fixed = {
         "track": as_dict(cfg.track),
         "levels": to_python(cfg.eval.levels),
-        "protocol": [cfg.eval.tracks, cfg.eval.trials, cfg.eval.seed],
+        "protocol": closed_loop.Protocol.of_eval(cfg),
     }
     return repr(sorted(fixed.items()))
 
