@@ -9,6 +9,7 @@ one MLflow child run per (model, level).
 from __future__ import annotations
 
 import math
+import re
 import tempfile
 import time
 from collections import defaultdict
@@ -172,8 +173,11 @@ class Comparison:
         )
 
     def metrics(self) -> dict[str, float]:
+        """MLflow metrics of the row, e.g. diff_BCE-UI5_minus_BC_1.5_2.5_mean; any character
+        MLflow refuses in a key (a sweep's `eval.samples=3`, spaces) becomes `_`."""
         key = "diff_" + self.comparison.replace(" - ", "_minus_") + "_" + self.level
         key = key.replace("(", "").replace(")", "").replace(",", "_")
+        key = re.sub(r"[^\w.\-]+", "_", key)
         values = (self.mean, self.ci_low, self.ci_high, self.p_value)
         return {
             f"{key}_{name}": v for name, v in zip(("mean", "ci_low", "ci_high", "p_value"), values)

@@ -7,6 +7,7 @@ import mlflow
 import numpy as np
 import pytest
 
+from pipeline import closed_loop
 from pipeline.config import ConfigError, load_config
 from pipeline.errors import StageInputError
 from pipeline.stages import sweep
@@ -114,6 +115,17 @@ def test_later_combinations_pair_with_the_first_on_the_same_tracks_only():
     assert sweep.paired_rows(results[:1]) == []
 
 
+def test_paired_rows_are_mlflow_metrics_and_evals_keys_stay_as_they_were():
+    d = SimpleNamespace(mean=1.0, low=-0.5, high=2.5, p_value=0.25)
+    swept = closed_loop.Comparison.of("BCE eval.samples=3 - BCE eval.samples=1", "(2,3)", d)
+    assert set(swept.metrics()) == {
+        f"diff_BCE_eval.samples_3_minus_BCE_eval.samples_1_2_3_{name}"
+        for name in ("mean", "ci_low", "ci_high", "p_value")
+    }
+    paired = closed_loop.Comparison.of("BCE-UI5 - BC", "(1.5,2.5)", d)
+    assert paired.metrics()["diff_BCE-UI5_minus_BC_1.5_2.5_mean"] == 1.0
+
+
 def test_a_noise_sweep_flies_other_tracks_and_a_samples_sweep_the_same():
     overrides = ["scale=smoke"]
     swept = sweep.parse_params(["samples=1,3", "track.radius_noise=0.5,1.0"], overrides)
@@ -161,3 +173,6 @@ def test_smoke_sweep_nests_children(smoke_models):
     assert paired.comparison == "BCE eval.samples=2 - BCE eval.samples=1"
     assert paired.mean == pytest.approx(two - one, abs=1e-3)
     assert {"sweep_paired.md", "sweep_paired.csv"} <= artifacts
+    key = "diff_BCE_eval.samples_2_minus_BCE_eval.samples_1_0_0"
+    assert parent.data.metrics[f"{key}_mean"] == paired.mean
+    assert parent.data.metrics[f"{key}_p_value"] == paired.p_value

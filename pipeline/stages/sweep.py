@@ -153,6 +153,7 @@ def main(argv: list[str]) -> dict:
             if paired:
                 *paired_paths, paired_table = tables.write_table(paired, Path(tmp), "sweep_paired")
                 paths += paired_paths
+                mlflow.log_metrics({k: v for row in paired for k, v in row.metrics().items()})
             for path in paths:
                 mlflow.log_artifact(str(path))
         print(table)
