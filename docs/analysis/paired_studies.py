@@ -51,6 +51,11 @@ from pipeline.config import load_config
 SAME_FLIGHTS = ("seed", "track", "trial", "track_seed", "episode_seed")
 
 
+def flight_id(row: dict) -> tuple[str, ...]:
+    """Which flight a flights.csv row is, across runs and models: its level and seeds."""
+    return (row["level"], *(row[k] for k in SAME_FLIGHTS))
+
+
 def read_rows(source: str) -> list[dict]:
     """Every row of a study's flights.csv: `source` is a flights.csv path or a study run id, or
     several joined by `+` (a control flown in a run of its own beside the study it pairs with),
@@ -195,8 +200,7 @@ def lap_ratios(reference: str, source: str) -> None:
     finished: dict[str, dict[tuple[str, ...], float]] = defaultdict(dict)
     for r in read_rows(source):
         if r["ending"] == "finished":
-            flight = (r["level"], *(r[k] for k in SAME_FLIGHTS))
-            finished[r["model"]][flight] = float(r["lap_time_s"])
+            finished[r["model"]][flight_id(r)] = float(r["lap_time_s"])
     if reference not in finished:
         raise SystemExit(f"{source}: {reference!r} finished no flight; name a model it flew")
     laps = finished[reference]
@@ -211,15 +215,11 @@ def same_flights(run_a: str, model_a: str, run_b: str, model_b: str) -> tuple[in
     """(identical, flown): MODEL_A's flights that equal MODEL_B's flight with the same seeds in
     every column but the model and the node (the machine that flew it), of all MODEL_A flew."""
     ignored = {"model", "node"}
-    by_flight = {
-        (r["level"], *(r[k] for k in SAME_FLIGHTS)): r
-        for levels in flights(run_b, model_b).values()
-        for r in levels
-    }
+    by_flight = {flight_id(r): r for levels in flights(run_b, model_b).values() for r in levels}
     rows = [r for levels in flights(run_a, model_a).values() for r in levels]
     identical = 0
     for r in rows:
-        other = by_flight.get((r["level"], *(r[k] for k in SAME_FLIGHTS)))
+        other = by_flight.get(flight_id(r))
         identical += other is not None and all(r[k] == other[k] for k in r.keys() - ignored)
     print(
         f"{model_a} of {run_name(run_a)} = {model_b} of {run_name(run_b)}: "

@@ -171,7 +171,7 @@ def flights_key(cfg) -> str:
         "levels": to_python(cfg.eval.levels),
         "protocol": closed_loop.Protocol.of_eval(cfg),
     }
-    return repr(sorted(fixed.items()))
+    return repr(fixed)
 
 
 def paired_rows(
