@@ -258,6 +258,19 @@ class Fly:
 
 
 @dataclass
+class GateTracking:
+    take_over_m: float = MISSING
+    association_m: float = MISSING
+    release_m: float = MISSING
+
+    def __post_init__(self) -> None:
+        for key in ("take_over_m", "association_m"):
+            positive(getattr(self, key), f"vae.tracker.{key}")
+        if self.release_m < 0:
+            raise ConfigError(f"vae.tracker.release_m must be at least 0, got {self.release_m}")
+
+
+@dataclass
 class Vae:
     latent_dim: int = MISSING
     decoder: Decoder = MISSING
@@ -275,6 +288,7 @@ class Vae:
     channels_last: bool = MISSING
     num_workers: int = MISSING
     distance_bands_m: list[float] = MISSING
+    tracker: GateTracking = MISSING
 
     def __post_init__(self) -> None:
         at_least_one(self, "vae", "epochs", "batch_size")

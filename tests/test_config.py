@@ -62,6 +62,8 @@ def test_scales_compose():
         ("policy.caution.quantile=1", r"policy.caution.quantile must be in \(0, 1\)"),
         ("policy.caution.floor=0", r"policy.caution.floor must be in \(0, 1\]"),
         ("policy.caution.matched_speed=1.2", r"policy.caution.matched_speed must be in \(0, 1\]"),
+        ("vae.tracker.take_over_m=0", "vae.tracker.take_over_m must be positive"),
+        ("vae.tracker.release_m=-0.1", "vae.tracker.release_m must be at least 0"),
     ],
 )
 def test_bad_overrides(override, match):

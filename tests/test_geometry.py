@@ -5,6 +5,7 @@ import pybullet as p
 import pytest
 
 from pipeline.sim.geometry import (
+    gate_from_relative_pose,
     gate_in_view,
     heading_to_body,
     relative_gate_pose,
@@ -42,6 +43,18 @@ def test_gate_left_and_above_in_a_yawed_body():
     assert theta == pytest.approx(math.atan2(1, 3))
     assert psi == pytest.approx(math.acos(1 / math.sqrt(11)))
     assert phi == pytest.approx(0.3)
+
+
+def test_gate_from_relative_pose_inverts_it():
+    rng = np.random.default_rng(3)
+    for _ in range(50):
+        position, rpy = rng.uniform(-5, 5, 3), rng.uniform(-0.6, 0.6, 3) * [1, 1, 5]
+        centre, yaw = rng.uniform(-8, 8, 3), float(wrap_angle(rng.uniform(-4, 4)))
+        back, back_yaw = gate_from_relative_pose(
+            position, rpy, relative_gate_pose(position, rpy, centre, yaw)
+        )
+        np.testing.assert_allclose(back, centre, atol=1e-9)
+        assert abs(wrap_angle(back_yaw - yaw)) < 1e-9
 
 
 def test_pitch_moves_gate_in_the_image():

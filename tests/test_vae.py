@@ -109,6 +109,8 @@ def test_training_run(smoke_models):
         "heldout-1-2_gate_mae_theta",
         "heldout-1.5-2.5_gate_mae_r",
         "heldout-1.5-2.5_in_view_fraction",
+        "heldout-1-2_tracked_gate_mae_theta",
+        "heldout-1.5-2.5_tracked_gate_mae_r_gate_unseen",
     ):
         assert name in run.data.metrics, (name, sorted(run.data.metrics))
     assert run.data.metrics["posterior_sigma_mean"] > 0.0
@@ -155,6 +157,27 @@ def test_unseen_gate_script_rebuilds_the_tracks_and_agrees_with_the_stage(smoke_
         logged = metrics[f"heldout-1-2_gate_mae_{field}_gate_unseen"]
         assert value == pytest.approx(logged, rel=1e-4), field
     assert out["behind"] > 0 and set(out["behind_vs_label"]) == {"r", "theta", "psi", "phi"}
+
+
+def test_tracked_gate_script_agrees_with_the_stage(smoke_models):
+    """docs/analysis/tracked_gate.py prints what train-vae logged, per frame and tracked, and
+    its odometry with no error tracks as the stage does, and a misjudged distance is one."""
+    script = analysis_script("tracked_gate")
+    with tracking_uri(smoke_models["uri"]):
+        out = script.main(None, [0.0], smoke_models["overrides"])
+        metrics = mlflow.get_run(smoke_models["vae_run"]).data.metrics
+    for name in ("heldout-1-2", "heldout-1.5-2.5"):
+        for key, value in out[name]["stage"].items():
+            assert value == pytest.approx(metrics[key], rel=1e-5, abs=1e-7), key
+        exact = out[name]["odometry"][0.0]
+        for field, value in exact.items():
+            assert value == pytest.approx(metrics[f"{name}_tracked_gate_mae_{field}"], rel=1e-5)
+    states = np.zeros((4, 12))
+    states[:, 0] = [1.0, 2.0, 5.0, 7.0]
+    states[:, 5] = 0.4  # the attitude stays as it is
+    read = script.misjudged(states, np.array([0, 0, 1, 1]), 0.2)
+    np.testing.assert_allclose(read[:, 0], [1.0, 2.2, 5.0, 7.4])
+    np.testing.assert_allclose(read[:, 3:], states[:, 3:])
 
 
 def test_checkpoint_round_trip_weights_only(smoke_models):

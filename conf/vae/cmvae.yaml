@@ -25,3 +25,11 @@ num_workers: 0           # the perception set is held in memory; batches are sli
 distance_bands_m: [0.0, 1.0, 2.0, 4.0, 6.0, 20.0]  # r error on the held-out flight frames per band of
                          # true distance to the next gate (m): the last metre before a gate,
                          # where it fills or leaves the view, is where r goes wrong (README)
+tracker:                 # beyond the paper: the next gate held across a flight's frames on the
+                         # vehicle's odometry, reported where the picture has lost it; measured
+                         # on the held-out flight frames (`<set>_tracked_gate_mae_*`), flies
+                         # nothing (docs/studies.md, "Perception across frames"); tuned on the
+                         # DAgger frames only
+  take_over_m: 1.0       # within this distance of the held gate, the held gate is reported
+  association_m: 1.5     # a frame's estimate belongs to the held gate within this distance of it
+  release_m: 0.1         # the held gate is let go this far before its plane

@@ -67,6 +67,18 @@ def relative_gate_pose(
     return np.array([r, theta, psi, phi], dtype=np.float64)
 
 
+def gate_from_relative_pose(
+    position: np.ndarray, rpy: np.ndarray, gate_pose: np.ndarray
+) -> tuple[np.ndarray, float]:
+    """The inverse of `relative_gate_pose`: the gate's world centre and yaw seen from a state."""
+    r, theta, psi, phi = (float(v) for v in gate_pose)
+    offset_body = r * np.array(
+        [math.sin(psi) * math.cos(theta), math.sin(psi) * math.sin(theta), math.cos(psi)]
+    )
+    centre = np.asarray(position, dtype=np.float64) + rotation_matrix(*rpy) @ offset_body
+    return centre, float(wrap_angle(phi + rpy[2]))
+
+
 def gate_in_view(gate_pose: np.ndarray, fov_rad: float, fraction: float) -> bool:
     """Whether the gate centre lies inside `fraction` of a square camera's field of view."""
     _, theta, psi, _ = gate_pose

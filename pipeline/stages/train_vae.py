@@ -35,6 +35,7 @@ from pipeline.data.schema import (
 )
 from pipeline.models import plots, registry, training
 from pipeline.models.cmvae import CMVAE, GATE_OUTPUTS
+from pipeline.models.gate_tracker import GateTracker
 from pipeline.models.store import CMVAE_WEIGHTS, save_weights
 from pipeline.models.vae_module import (
     CMVAEModule,
@@ -181,74 +182,90 @@ def log_figures(model: CMVAE, data: InMemoryDataModule, gate_norm) -> None:
 
 
 def log_flight_frame_errors(cfg: DictConfig, model: CMVAE, gate_norm) -> None:
-    """Gate-pose error on the frames met in flight, per labelled held-out level (never trained
-    on): metrics `<set>_gate_mae_<field>` (m, deg), the same on the frames whose next gate is
-    inside `collect.perception.in_view` of the field of view (`..._in_view`), on those whose
-    gate frame is wholly in the picture (`..._whole_gate`), partly (`..._gate_partly`) and not
-    at all (`..._gate_unseen`: the image holds nothing of that gate), each with its share of the
-    frames (`<set>_<subset>_fraction`; `sim.geometry.gate_frame_in_picture`), the r error
-    per band of true distance
-    (`vae.distance_bands_m`: `<set>_gate_mae_r_<low>-<high>m`, `<set>_fraction_<low>-<high>m`),
-    and with `vae.decode_attitude` the roll and pitch error (`<set>_attitude_mae_<field>`)."""
+    """`flight_frame_errors` of every labelled held-out level (never trained on), logged as
+    metrics of the active run with the set as a validation input."""
     directory = project_path(cfg.paths.datasets)
     size = (cfg.sim.camera.height, cfg.sim.camera.width)
-    fov = math.radians(cfg.sim.camera.fov_deg)
-    edges = list(cfg.vae.distance_bands_m)
     for rn, hn in to_python(cfg.collect.heldout.levels):
         name = heldout_name(rn, hn)
         path = require_dataset(directory, "policy", size, cfg.scale.name, name)
-        with open_dataset(path, "policy", size) as file:
-            images = torch.from_numpy(file["images"][:])
-            gate_pose = torch.from_numpy(file["gate_pose"][:])
-            attitude = torch.from_numpy(read_column(file, "attitude"))
         tracking.log_dataset(path, content_hash(path), "validation")
-        estimates = predict_targets(model, images)
-        predicted = estimates[:, :GATE_OUTPUTS]
-        in_view = torch.tensor(
-            [gate_in_view(g, fov, cfg.collect.perception.in_view) for g in gate_pose.numpy()]
-        )
-        in_picture = torch.from_numpy(
-            gate_frame_in_picture(
-                gate_pose.numpy(),
-                attitude.numpy(),
-                cfg.track.gate.opening,
-                cfg.track.gate.bar,
-                fov,
-                cfg.sim.camera.width / cfg.sim.camera.height,
-                cfg.sim.camera.forward_offset,
-            )
-        )
-        subsets = {
-            "_in_view": in_view,
-            "_whole_gate": in_picture == 1.0,
-            "_gate_partly": (in_picture > 0.0) & (in_picture < 1.0),
-            "_gate_unseen": in_picture == 0.0,
-        }
-        metrics = {
-            f"{name}_gate_mae_{field}{suffix}": float(error)
-            for suffix, rows in {"": torch.ones(len(images), dtype=torch.bool), **subsets}.items()
-            if rows.any()
-            for field, error in gate_pose_mae(predicted[rows], gate_pose[rows], gate_norm).items()
-        }
-        metrics.update(
-            {f"{name}{s}_fraction": float(rows.float().mean()) for s, rows in subsets.items()}
-        )
-        distance = gate_pose[:, 0]
-        for low, high in pairwise(edges):
-            rows = (distance >= low) & (distance < high)
-            band = f"{low:g}-{high:g}m"
-            metrics[f"{name}_fraction_{band}"] = float(rows.float().mean())
-            if rows.any():
-                errors = gate_pose_mae(predicted[rows], gate_pose[rows], gate_norm)
-                metrics[f"{name}_gate_mae_r_{band}"] = float(errors["r"])
-        if model.decode_attitude:
-            tilt = attitude_mae(estimates[:, GATE_OUTPUTS:], attitude)
-            metrics.update({f"{name}_attitude_mae_{k}": float(v) for k, v in tilt.items()})
+        metrics = flight_frame_errors(cfg, model, gate_norm, path, name)
         mlflow.log_metrics(metrics)
         print(
             f"train-vae: gate-pose MAE on {name} flight frames:",
             json.dumps({k: round(v, 3) for k, v in metrics.items()}),
         )
+
+
+def flight_frame_errors(
+    cfg: DictConfig, model: CMVAE, gate_norm, path: Path, name: str
+) -> dict[str, float]:
+    """Gate-pose error on the frames met in flight of one labelled set: `<name>_gate_mae_<field>`
+    (m, deg), the same on the frames whose next gate is inside `collect.perception.in_view` of
+    the field of view (`..._in_view`), on those whose gate frame is wholly in the picture
+    (`..._whole_gate`), partly (`..._gate_partly`) and not at all (`..._gate_unseen`: the image
+    holds nothing of that gate), each with its share of the frames
+    (`<name>_<subset>_fraction`; `sim.geometry.gate_frame_in_picture`); all of these again with
+    the gate held across each flight's frames on the vehicle's odometry
+    (`<name>_tracked_gate_mae_<field>[<subset>]`: `vae.tracker`, `pipeline.models.gate_tracker`);
+    the r error per band of true distance (`vae.distance_bands_m`:
+    `<name>_gate_mae_r_<low>-<high>m`, `<name>_fraction_<low>-<high>m`), and with
+    `vae.decode_attitude` the roll and pitch error (`<name>_attitude_mae_<field>`)."""
+    size = (cfg.sim.camera.height, cfg.sim.camera.width)
+    fov = math.radians(cfg.sim.camera.fov_deg)
+    with open_dataset(path, "policy", size) as file:
+        images = torch.from_numpy(file["images"][:])
+        gate_pose = torch.from_numpy(file["gate_pose"][:])
+        attitude = torch.from_numpy(read_column(file, "attitude"))
+        flights = (file["state"][:], file["episode"][:], file["step"][:])
+    estimates = predict_targets(model, images)
+    predicted = estimates[:, :GATE_OUTPUTS]
+    tracker = GateTracker(**to_python(cfg.vae.tracker))
+    held = tracker.track_flights(gate_norm.denormalise(predicted).double().numpy(), *flights)
+    sources = {"": predicted, "tracked_": gate_norm.normalise(torch.from_numpy(held))}
+    in_view = torch.tensor(
+        [gate_in_view(g, fov, cfg.collect.perception.in_view) for g in gate_pose.numpy()]
+    )
+    in_picture = torch.from_numpy(
+        gate_frame_in_picture(
+            gate_pose.numpy(),
+            attitude.numpy(),
+            cfg.track.gate.opening,
+            cfg.track.gate.bar,
+            fov,
+            cfg.sim.camera.width / cfg.sim.camera.height,
+            cfg.sim.camera.forward_offset,
+        )
+    )
+    subsets = {
+        "_in_view": in_view,
+        "_whole_gate": in_picture == 1.0,
+        "_gate_partly": (in_picture > 0.0) & (in_picture < 1.0),
+        "_gate_unseen": in_picture == 0.0,
+    }
+    metrics = {
+        f"{name}_{source}gate_mae_{field}{suffix}": float(error)
+        for source, estimate in sources.items()
+        for suffix, rows in {"": torch.ones(len(images), dtype=torch.bool), **subsets}.items()
+        if rows.any()
+        for field, error in gate_pose_mae(estimate[rows], gate_pose[rows], gate_norm).items()
+    }
+    metrics.update(
+        {f"{name}{s}_fraction": float(rows.float().mean()) for s, rows in subsets.items()}
+    )
+    distance = gate_pose[:, 0]
+    for low, high in pairwise(cfg.vae.distance_bands_m):
+        rows = (distance >= low) & (distance < high)
+        band = f"{low:g}-{high:g}m"
+        metrics[f"{name}_fraction_{band}"] = float(rows.float().mean())
+        if rows.any():
+            errors = gate_pose_mae(predicted[rows], gate_pose[rows], gate_norm)
+            metrics[f"{name}_gate_mae_r_{band}"] = float(errors["r"])
+    if model.decode_attitude:
+        tilt = attitude_mae(estimates[:, GATE_OUTPUTS:], attitude)
+        metrics.update({f"{name}_attitude_mae_{k}": float(v) for k, v in tilt.items()})
+    return metrics
 
 
 if __name__ == "__main__":
