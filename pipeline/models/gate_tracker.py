@@ -33,10 +33,11 @@ class GateTracker:
     def track(self, estimates: np.ndarray, states: np.ndarray) -> np.ndarray:
         """(frames, 4) next-gate poses for one flight's frames in time order, from the
         per-frame estimates (r, theta, psi, phi) and the vehicle states (position, rpy, ...)."""
-        out = np.array(estimates, dtype=np.float64)
+        estimates = np.asarray(estimates, dtype=np.float64)
+        out = estimates.copy()
         centre: np.ndarray | None = None
         count, heading = 0, np.zeros(2)
-        for t, (estimate, state) in enumerate(zip(out.copy(), states)):
+        for t, (estimate, state) in enumerate(zip(estimates, states)):
             position, rpy = state[:3], state[3:6]
             seen, seen_yaw = gate_from_relative_pose(position, rpy, estimate)
             held = None
