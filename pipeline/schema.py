@@ -443,10 +443,19 @@ class Uncertainty:
 
 
 @dataclass
+class GatePoseGoal:
+    r: float = MISSING
+    theta: float = MISSING
+    psi: float = MISSING
+    phi: float = MISSING
+
+
+@dataclass
 class Report:
     path: str = MISSING
     figures: str = MISSING
     account: str = MISSING
+    perception_goal: GatePoseGoal = MISSING
 
 
 @dataclass

@@ -46,6 +46,7 @@ def test_report_holds_every_section_with_embedded_figures(built):
         "Quality of the predictive uncertainty",
         "train-ensemble: ensemble",
         "Benchmarks",
+        "Perception on the held-out flight frames",
     ):
         assert title in page, title
     assert "<td>BCE-UI5</td>" in page and "paper (1.5,2.5)" in page
@@ -54,6 +55,20 @@ def test_report_holds_every_section_with_embedded_figures(built):
     assert len(images) >= 6
     assert all(base64.b64decode(data)[:4] == b"\x89PNG" for data in images)
     assert 'src="http' not in page and "<script" not in page  # self-contained, static
+
+
+def test_the_perception_table_holds_the_train_vae_run_s_errors(built):
+    """Per frame and tracked, per level and picture subset, as train-vae logged them."""
+    metrics = mlflow.MlflowClient(built["uri"]).get_run(built["vae_run"]).data.metrics
+    table = built["html"].split("Perception on the held-out flight frames")[1].split("</table>")[0]
+    rows = [re.findall(r"<td>([^<]*)</td>", row) for row in table.split("<tr>")[2:]]
+    tracked = [r for r in rows if r[0] == "heldout-1-2" and r[1] == "all" and r[3] == "tracked"]
+    assert len(tracked) == 1
+    fields = ("r", "theta", "psi", "phi")
+    logged = [f"{metrics[f'heldout-1-2_tracked_gate_mae_{f}']:.2f}" for f in fields]
+    assert tracked[0][4:] == logged
+    assert rows[-1] == ["goal", "all", "", "", "0.4", "2.5", "2.5", "6"]
+    assert {r[0] for r in rows[:-1]} == {"heldout-1-2", "heldout-1.5-2.5"}
 
 
 def test_report_is_a_report_run_artifact(built):

@@ -27,9 +27,11 @@ from mlflow.entities import Run
 from omegaconf import DictConfig
 
 from pipeline import cli, tables, tracking
-from pipeline.config import ensure_writable_dir, load_config, project_path
+from pipeline.config import ensure_writable_dir, load_config, project_path, to_python
+from pipeline.data.schema import heldout_name
 from pipeline.errors import StageInputError
 from pipeline.models.predictive import STUDY_KINDS, study_kinds
+from pipeline.sim.geometry import GATE_POSE_FIELDS
 
 STYLE = """
 body { font-family: system-ui, sans-serif; max-width: 1100px; margin: 2em auto; color: #222; }
@@ -284,6 +286,44 @@ def section_uncertainty(page: Page, cfg: DictConfig) -> None:
     page.figure(run, "ood_roc.png", "ROC of nominal vs noisy-track frames, per score")
 
 
+PICTURE_SUBSETS = {
+    "": "all",
+    "_whole_gate": "the whole gate in the picture",
+    "_gate_partly": "part of it",
+    "_gate_unseen": "none of it",
+}
+
+
+def section_perception(page: Page, cfg: DictConfig) -> None:
+    """The CM-VAE's held-out gate-pose errors, per frame and with the gate held across frames
+    (`vae.tracker`), as one table instead of train-vae's ~130 metrics below."""
+    page.heading("Perception on the held-out flight frames")
+    run = latest_or_note(
+        page, cfg, "train-vae", "No train-vae run at this scale yet: make train-vae."
+    )
+    if run is None:
+        return
+    page.note(
+        f"From train-vae {run_label(run)}. Mean absolute error of the next-gate pose (r in m, "
+        "angles in deg) on the labelled held-out flights, never trained on; tracked = the gate "
+        "held across each flight's frames on odometry (vae.tracker), which no policy flies on."
+    )
+    metrics, rows = run.data.metrics, []
+    for rn, hn in to_python(cfg.collect.heldout.levels):
+        name = heldout_name(rn, hn)
+        for subset, what in PICTURE_SUBSETS.items():
+            share = metrics.get(f"{name}{subset}_fraction", 1.0)
+            for source in ("", "tracked_"):
+                keys = [f"{name}_{source}gate_mae_{f}{subset}" for f in GATE_POSE_FIELDS]
+                if all(k in metrics for k in keys):
+                    how = "tracked" if source else "per frame"
+                    values = [f"{metrics[k]:.2f}" for k in keys]
+                    rows.append([name, what, f"{share:.1%}", how, *values])
+    goal = to_python(cfg.report.perception_goal)
+    rows.append(["goal", "all", "", "", *[f"{goal[f]:g}" for f in GATE_POSE_FIELDS]])
+    page.table(["set", "frames", "share", "estimate", *GATE_POSE_FIELDS], rows)
+
+
 def section_training(page: Page, cfg: DictConfig) -> None:
     page.heading("Training (final metrics)")
     latest: dict[str, Run] = {}
@@ -340,6 +380,7 @@ def main(overrides: list[str]) -> Path:
         section_study(page, cfg)
         section_sweeps(page, cfg)
         section_uncertainty(page, cfg)
+        section_perception(page, cfg)
         section_training(page, cfg)
         section_bench(page, cfg)
         partial = out.with_name(out.name + ".tmp")
