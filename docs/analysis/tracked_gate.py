@@ -23,11 +23,11 @@ from pipeline.data.schema import heldout_name, open_dataset, require_dataset
 from pipeline.models import payloads, store
 from pipeline.models.cmvae import GATE_OUTPUTS
 from pipeline.models.gate_tracker import GateTracker
-from pipeline.models.vae_module import gate_pose_mae, predict_targets
+from pipeline.models.vae_module import PICTURE_SUBSETS, gate_pose_mae, predict_targets
 from pipeline.sim.geometry import GATE_POSE_FIELDS
 from pipeline.stages.train_vae import flight_frame_errors
 
-SUBSETS = ("", "_whole_gate", "_gate_partly", "_gate_unseen")
+SUBSETS = ("", *PICTURE_SUBSETS)
 
 
 def misjudged(states: np.ndarray, episodes: np.ndarray, error: float) -> np.ndarray:

@@ -28,6 +28,20 @@ def gate_pose_mae(
     return out
 
 
+PICTURE_SUBSETS = {  # metric suffix: which frames, by how much of the next gate is drawn
+    "_whole_gate": "the whole gate in the picture",
+    "_gate_partly": "part of it",
+    "_gate_unseen": "none of it",
+}
+
+
+def picture_subsets(in_picture: torch.Tensor) -> dict[str, torch.Tensor]:
+    """Masks of the frames keyed as `PICTURE_SUBSETS`, from the share of the next gate's frame
+    in the picture (`sim.geometry.gate_frame_in_picture`): all of it, part of it, none."""
+    masks = (in_picture == 1.0, (in_picture > 0.0) & (in_picture < 1.0), in_picture == 0.0)
+    return dict(zip(PICTURE_SUBSETS, masks, strict=True))
+
+
 def attitude_mae(predicted: torch.Tensor, true: torch.Tensor) -> dict[str, torch.Tensor]:
     """Mean absolute error (deg) of normalised roll/pitch estimates against radians."""
     error = (physical_attitude(predicted) - true.float()).abs() * (180.0 / math.pi)

@@ -31,6 +31,7 @@ from pipeline.config import ensure_writable_dir, load_config, project_path, to_p
 from pipeline.data.schema import heldout_name
 from pipeline.errors import StageInputError
 from pipeline.models.predictive import STUDY_KINDS, study_kinds
+from pipeline.models.vae_module import PICTURE_SUBSETS
 from pipeline.sim.geometry import GATE_POSE_FIELDS
 
 STYLE = """
@@ -286,14 +287,6 @@ def section_uncertainty(page: Page, cfg: DictConfig) -> None:
     page.figure(run, "ood_roc.png", "ROC of nominal vs noisy-track frames, per score")
 
 
-PICTURE_SUBSETS = {
-    "": "all",
-    "_whole_gate": "the whole gate in the picture",
-    "_gate_partly": "part of it",
-    "_gate_unseen": "none of it",
-}
-
-
 def section_perception(page: Page, cfg: DictConfig) -> None:
     """The CM-VAE's held-out gate-pose errors, per frame and with the gate held across frames
     (`vae.tracker`), as one table instead of train-vae's ~130 metrics below."""
@@ -311,7 +304,7 @@ def section_perception(page: Page, cfg: DictConfig) -> None:
     metrics, rows = run.data.metrics, []
     for rn, hn in to_python(cfg.collect.heldout.levels):
         name = heldout_name(rn, hn)
-        for subset, what in PICTURE_SUBSETS.items():
+        for subset, what in {"": "all", **PICTURE_SUBSETS}.items():
             share = metrics.get(f"{name}{subset}_fraction", 1.0)
             for source in ("", "tracked_"):
                 keys = [f"{name}_{source}gate_mae_{f}{subset}" for f in GATE_POSE_FIELDS]

@@ -41,6 +41,7 @@ from pipeline.models.vae_module import (
     CMVAEModule,
     attitude_mae,
     gate_pose_mae,
+    picture_subsets,
     predict_targets,
 )
 from pipeline.sim.geometry import GATE_POSE_FIELDS, gate_frame_in_picture, gate_in_view
@@ -238,12 +239,7 @@ def flight_frame_errors(
             cfg.sim.camera.forward_offset,
         )
     )
-    subsets = {
-        "_in_view": in_view,
-        "_whole_gate": in_picture == 1.0,
-        "_gate_partly": (in_picture > 0.0) & (in_picture < 1.0),
-        "_gate_unseen": in_picture == 0.0,
-    }
+    subsets = {"_in_view": in_view, **picture_subsets(in_picture)}
     metrics = {
         f"{name}_{source}gate_mae_{field}{suffix}": float(error)
         for source, estimate in sources.items()
