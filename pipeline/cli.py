@@ -10,9 +10,9 @@ from omegaconf import OmegaConf
 from pipeline import interrupts
 from pipeline.config import CONF_DIR, load_config
 from pipeline.data.schema import DatasetError
-from pipeline.errors import BusyError, ConfigError, StageInputError
+from pipeline.errors import BusyError, ConfigError, StageInputError, WorkerLostError
 
-EXPECTED_ERRORS = (BusyError, ConfigError, DatasetError, StageInputError)
+EXPECTED_ERRORS = (BusyError, ConfigError, DatasetError, StageInputError, WorkerLostError)
 
 
 def run(main: Callable[[list[str]], object], argv: list[str] | None = None) -> None:

@@ -11,3 +11,7 @@ class StageInputError(RuntimeError):
 
 class BusyError(RuntimeError):
     """Another process is writing the same outputs (see `pipeline.locking`)."""
+
+
+class WorkerLostError(RuntimeError):
+    """A local pool worker died under a unit (killed, out of memory): the unit's result is lost."""

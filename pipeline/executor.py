@@ -25,7 +25,7 @@ from contextlib import contextmanager
 from typing import Any
 
 from pipeline.choices import Executor
-from pipeline.errors import ConfigError
+from pipeline.errors import ConfigError, WorkerLostError
 
 Unit = Any
 Located = tuple[str, Any]  # (node the unit ran on, its result)
@@ -44,6 +44,8 @@ def node_name() -> str:
 
 _INIT_FAILURE: list[Exception] = []  # a process-pool worker's failed init, raised by its units
 PARENT_POLL_S = 0.2  # how often a local pool worker checks that its stage still runs
+WORKER_CHECK_S = 0.5  # how often a stage checks that its local pool workers still run
+TERMINATE_S = 10.0  # a local pool's terminate takes ~0.2 s; past this it is stuck (_Processes)
 
 
 def _exit_with(parent_pid: int) -> None:
@@ -89,17 +91,61 @@ class _Inline:
 
 
 class _Processes:
-    """The local default: `workers` spawned processes, each with its own world."""
+    """The local default: `workers` spawned processes, each with its own world.
+
+    multiprocessing.Pool has two hangs that a stage must not inherit. A worker that dies under a
+    unit (SIGKILL, the OOM killer) is replaced, but its unit is never sent again, so `imap`
+    waited for ever: the workers are watched instead, and a death fails the stage with a
+    one-line error. And `terminate` can wait for ever on a queue's write lock held by a worker it
+    has just killed mid-write (CPython #96995; 10 in 300 tries when a failed init raises from
+    both workers at once, docs/analysis/pool_terminate.py, and once in CI): it is given
+    TERMINATE_S, and after that the workers are killed and its threads (daemons) are left to
+    the process's exit.
+    """
 
     def __init__(self, workers: int, init: Callable[..., None], init_args: tuple) -> None:
+        before = set(multiprocessing.active_children())
         self.pool = multiprocessing.get_context("spawn").Pool(
             workers, _init_or_keep_failure, (os.getpid(), init, *init_args)
         )
+        # Pool starts its workers before it returns; public API rather than Pool._pool
+        self.workers = [p for p in multiprocessing.active_children() if p not in before]
 
     def imap(self, fn: Callable[[Unit], Any], units: Iterable[Unit]) -> Iterator[Located]:
-        return self.pool.imap(functools.partial(_located, fn), units)
+        return self._watched(self.pool.imap(functools.partial(_located, fn), units))
+
+    def _watched(self, results: Any) -> Iterator[Located]:
+        while True:
+            try:
+                located = results.next(timeout=WORKER_CHECK_S)
+            except StopIteration:
+                return
+            except multiprocessing.TimeoutError:
+                self._stop_if_a_worker_died()
+                continue
+            yield located
+
+    def _stop_if_a_worker_died(self) -> None:
+        for worker in self.workers:
+            if worker.exitcode is not None:
+                raise WorkerLostError(
+                    f"a worker process (pid {worker.pid}) ended with exit code "
+                    f"{worker.exitcode} while the stage ran (a negative code is the signal that "
+                    "ended it, -9 for the OOM killer; an error of its own is printed above): a "
+                    "unit it held is lost, so the stage stops: run the same command again to "
+                    "resume or redo it"
+                )
 
     def close(self) -> None:
+        ending = threading.Thread(target=self._terminate, name="pool-terminate", daemon=True)
+        ending.start()
+        ending.join(TERMINATE_S)
+        if ending.is_alive():
+            for worker in self.workers:
+                worker.kill()
+                worker.join()
+
+    def _terminate(self) -> None:
         self.pool.terminate()
         self.pool.join()
 

@@ -223,6 +223,61 @@ def test_a_worker_whose_init_fails_fails_the_pool_with_its_error(name):
     assert "Missing key(s) in state_dict" in done.stderr.splitlines()[-1], done.stderr[-2000:]
 
 
+LOST_WORKER = """
+import multiprocessing, os, signal, time
+from pipeline import executor
+
+with executor.worker_pool({"executor": "local"}, 2, time.sleep, (0,)) as pool:
+    list(pool.imap(time.sleep, [0, 0]))
+    units = pool.imap(time.sleep, [60, 60])
+    time.sleep(0.5)  # both workers in their 60 s unit
+    os.kill(multiprocessing.active_children()[0].pid, signal.SIGKILL)
+    list(units)
+"""
+
+
+@pytest.mark.slow
+def test_a_local_worker_killed_under_a_unit_fails_the_stage():
+    """multiprocessing.Pool replaces a worker killed under a unit (the OOM killer) but never
+    sends its unit again, so the stage waited for ever. It now fails within a second or two with
+    a one-line error; the subprocess's 50 s is less than the 60 s unit it would otherwise wait."""
+    done = subprocess.run(
+        [sys.executable, "-c", LOST_WORKER], capture_output=True, text=True, timeout=50
+    )
+    assert done.returncode != 0
+    last = done.stderr.splitlines()[-1]
+    assert last.startswith("pipeline.errors.WorkerLostError:") and "exit code -9" in last, last
+
+
+STUCK_TERMINATE = """
+import os, threading, time
+from pipeline import executor
+
+executor.TERMINATE_S = 1.0
+# as when Pool.terminate waits for ever on a lock that a worker it killed held (CPython #96995)
+executor._Processes._terminate = lambda self: threading.Event().wait()
+with executor.worker_pool({"executor": "local"}, 2, time.sleep, (0,)) as pool:
+    list(pool.imap(time.sleep, [0, 0]))
+    workers = pool.workers
+print(len(workers), [w.exitcode for w in workers], flush=True)
+# A stuck terminate has already run the pool's exit finalizer; this fake one has not, and that
+# finalizer would wait on the killed workers' queue lock at exit.
+os._exit(0)
+"""
+
+
+@pytest.mark.slow
+def test_a_stuck_pool_terminate_ends_after_its_bound_with_the_workers_killed():
+    """Pool.terminate can wait for ever (10 in 300 tries when both workers' failed inits raise
+    at once, docs/analysis/pool_terminate.py; once in CI, which then timed out): the stage's
+    pool now gives it TERMINATE_S and then kills the workers itself."""
+    done = subprocess.run(
+        [sys.executable, "-c", STUCK_TERMINATE], capture_output=True, text=True, timeout=60
+    )
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert done.stdout.strip() == "2 [-9, -9]", done.stdout
+
+
 KILLED_STAGE = """
 import time
 from pipeline import executor
