@@ -262,14 +262,12 @@ class GateTracking:
     take_over_m: float = MISSING
     association_m: float = MISSING
     release_m: float = MISSING
-    weight_power: float = MISSING
 
     def __post_init__(self) -> None:
         for key in ("take_over_m", "association_m"):
             positive(getattr(self, key), f"vae.tracker.{key}")
-        for key in ("release_m", "weight_power"):
-            if getattr(self, key) < 0:
-                raise ConfigError(f"vae.tracker.{key} must be at least 0, got {getattr(self, key)}")
+        if self.release_m < 0:
+            raise ConfigError(f"vae.tracker.release_m must be at least 0, got {self.release_m}")
 
 
 @dataclass

@@ -64,7 +64,6 @@ def test_scales_compose():
         ("policy.caution.matched_speed=1.2", r"policy.caution.matched_speed must be in \(0, 1\]"),
         ("vae.tracker.take_over_m=0", "vae.tracker.take_over_m must be positive"),
         ("vae.tracker.release_m=-0.1", "vae.tracker.release_m must be at least 0"),
-        ("vae.tracker.weight_power=-1", "vae.tracker.weight_power must be at least 0"),
     ],
 )
 def test_bad_overrides(override, match):

@@ -98,40 +98,18 @@ def test_an_estimate_at_or_behind_the_camera_places_no_gate(distance):
     np.testing.assert_allclose(out, labels, atol=1e-9)
 
 
-@pytest.mark.parametrize("power", [0.0, 2.0])
-def test_the_held_gate_is_the_distance_weighted_mean_of_its_estimates(power):
+def test_the_held_gate_is_the_mean_of_its_earlier_estimates():
     """Where the tracker first takes over, it reports the gate at the mean of the earlier
-    estimates' world poses weighted by r**-power (numpy's weighted mean as the reference)."""
+    estimates' world positions and headings (numpy's mean as the reference)."""
     states, labels, _ = straight_flight()
     rng = np.random.default_rng(2)
     noisy = labels + labels[:, :1] * rng.normal(0.0, [0.02, 0.004, 0.004, 0.004], labels.shape)
-    settings = to_python(load_config(["scale=smoke"]).vae.tracker)
-    gate_tracker = GateTracker(**{**settings, "weight_power": power})
+    gate_tracker = tracker()
     first = int(np.flatnonzero(labels[:, 0] < gate_tracker.take_over_m)[0])
     seen = [gate_from_relative_pose(s[:3], s[3:6], e) for s, e in zip(states[:first], noisy)]
-    weights = noisy[:first, 0] ** -power
-    centre = np.average([position for position, _ in seen], axis=0, weights=weights)
-    heading = np.average([[np.cos(y), np.sin(y)] for _, y in seen], axis=0, weights=weights)
+    centre = np.mean([position for position, _ in seen], axis=0)
+    heading = np.mean([[np.cos(yaw), np.sin(yaw)] for _, yaw in seen], axis=0)
     expected = relative_gate_pose(
         states[first, :3], states[first, 3:6], centre, np.arctan2(heading[1], heading[0])
     )
     np.testing.assert_allclose(gate_tracker.track(noisy, states)[first], expected, atol=1e-9)
-
-
-def test_weighting_by_distance_brings_the_held_gate_nearer_when_far_estimates_are_worse():
-    """Noise growing as r**2 (the CM-VAE's r error is 0.3 m at 4-6 m and 1.1-1.3 m beyond):
-    its inverse-variance weight r**-4 holds the gate nearer the truth than the plain mean."""
-    states, labels, _ = straight_flight()
-    rng = np.random.default_rng(3)
-    scale = labels[:, :1] ** 2
-    noisy = labels + scale * rng.normal(0.0, [0.02, 0.004, 0.004, 0.004], labels.shape)
-    settings = to_python(load_config(["scale=smoke"]).vae.tracker)
-    near = (labels[:, 0] < settings["take_over_m"]) & (labels[:, 0] > 0.3)
-    errors = {
-        power: np.abs(
-            GateTracker(**{**settings, "weight_power": power}).track(noisy, states)[near, 0]
-            - labels[near, 0]
-        ).mean()
-        for power in (0.0, 4.0)
-    }
-    assert errors[4.0] < 0.5 * errors[0.0], errors

@@ -33,4 +33,3 @@ tracker:                 # beyond the paper: the next gate held across a flight'
   take_over_m: 1.0       # within this distance of the held gate, the held gate is reported
   association_m: 1.5     # a frame's estimate belongs to the held gate within this distance of it
   release_m: 0.1         # the held gate is let go this far before its plane
-  weight_power: 1.0      # an estimate at distance r weighs r^-weight_power in the held gate

@@ -5,11 +5,9 @@ a frame just before the gate's plane from one just past it (docs/studies.md, "Pe
 frames met in flight"): there the CM-VAE reads the gate after it. Racing stacks fuse per-frame
 gate estimates over time with odometry (Kaufmann et al. 2019, "Beauty and the Beast"); this is
 the smallest such step. While the gate is in view its estimates are placed in the world with
-the vehicle's pose and averaged, each weighted by its distance to the power -`weight_power`
-(a far estimate is a worse one: an inverse-variance weight; 0 weighs them alike); within
-`take_over_m` of that held gate, or when the picture jumps to another gate before the held
-gate's plane is crossed, the held gate seen from where the vehicle is now is reported instead
-of the picture's estimate. Causal: a frame's output depends
+the vehicle's pose and averaged; within `take_over_m` of that held gate, or when the picture
+jumps to another gate before the held gate's plane is crossed, the held gate seen from where the
+vehicle is now is reported instead of the picture's estimate. Causal: a frame's output depends
 on that frame and the ones before it only. `make train-vae` measures it on the held-out flight
 frames; no policy flies on it.
 """
@@ -31,7 +29,6 @@ class GateTracker:
     take_over_m: float  # within this distance of the held gate, the held gate is reported
     association_m: float  # an estimate within this distance of the held gate belongs to it
     release_m: float  # the held gate is let go this far before its plane
-    weight_power: float  # an estimate at distance r weighs r**-weight_power in the held gate
 
     def track(self, estimates: np.ndarray, states: np.ndarray) -> np.ndarray:
         """(frames, 4) next-gate poses for one flight's frames in time order, from the
@@ -39,7 +36,7 @@ class GateTracker:
         estimates = np.asarray(estimates, dtype=np.float64)
         out = estimates.copy()
         centre: np.ndarray | None = None
-        weight, heading = 0.0, np.zeros(2)
+        count, heading = 0, np.zeros(2)
         for t, (estimate, state) in enumerate(zip(estimates, states)):
             position, rpy = state[:3], state[3:6]
             seen, seen_yaw = gate_from_relative_pose(position, rpy, estimate)
@@ -62,14 +59,13 @@ class GateTracker:
                 out[t] = held
             if not placed:
                 continue
-            this = float(estimate[0]) ** -self.weight_power
-            direction = this * np.array([math.cos(seen_yaw), math.sin(seen_yaw)])
+            direction = np.array([math.cos(seen_yaw), math.sin(seen_yaw)])
             if belongs:
                 assert centre is not None
-                centre = (weight * centre + this * seen) / (weight + this)
-                weight, heading = weight + this, heading + direction
+                centre = (count * centre + seen) / (count + 1)
+                count, heading = count + 1, heading + direction
             elif not near:  # a gate in view and none held, or another one far from it
-                centre, weight, heading = seen, this, direction
+                centre, count, heading = seen, 1, direction
         return out
 
     def track_flights(
