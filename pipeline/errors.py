@@ -14,4 +14,4 @@ class BusyError(RuntimeError):
 
 
 class WorkerLostError(RuntimeError):
-    """A local pool worker died under a unit (killed, out of memory): the unit's result is lost."""
+    """A local pool worker died while its stage ran (killed, out of memory): a unit may be lost."""

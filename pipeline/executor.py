@@ -22,6 +22,7 @@ import threading
 import time
 from collections.abc import Callable, Iterable, Iterator, Mapping
 from contextlib import contextmanager
+from multiprocessing.pool import IMapIterator
 from typing import Any
 
 from pipeline.choices import Executor
@@ -114,7 +115,7 @@ class _Processes:
     def imap(self, fn: Callable[[Unit], Any], units: Iterable[Unit]) -> Iterator[Located]:
         return self._watched(self.pool.imap(functools.partial(_located, fn), units))
 
-    def _watched(self, results: Any) -> Iterator[Located]:
+    def _watched(self, results: IMapIterator) -> Iterator[Located]:
         while True:
             try:
                 located = results.next(timeout=WORKER_CHECK_S)
