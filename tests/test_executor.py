@@ -24,7 +24,7 @@ from pipeline.config import as_dict, load_config
 from pipeline.data.schema import content_hash
 from pipeline.stages import collect
 from pipeline.stages import eval as evaluate
-from tests.conftest import tracking_uri
+from tests.conftest import copy_store, tracking_uri
 
 RAY = str(Path(sys.executable).parent / "ray")
 ONE_LEVEL = "eval.levels=[[1.5,2.5]]"  # 5 flights at smoke scale: enough to spread over 2 nodes
@@ -162,6 +162,51 @@ def test_a_killed_ray_worker_is_restarted_and_its_flight_flown_again(smoke_model
     assert flown == [(f["model"], f["gates_passed"], f["ending"]) for f in local_flights]
     assert len(results) == len(jobs) == 5
     assert after, "no worker replaced the killed ones"
+
+
+def test_a_stage_whose_local_worker_is_killed_fails_in_one_line_and_its_rerun_flies_all(
+    smoke_models, tmp_path
+):
+    """As the OOM killer would: SIGKILL one of the two local workers of a smoke eval of 20
+    flights after its second flight, while both fly. The stage exits 2 with a one-line error
+    naming the exit code (before, it waited for ever for the lost flight), its run is FAILED,
+    and the same command again flies every flight."""
+    uri = copy_store(tmp_path, smoke_models["uri"])
+    env = {**os.environ, "MLFLOW_TRACKING_URI": uri}
+    command = [
+        sys.executable,
+        "-m",
+        "pipeline.stages.eval",
+        *smoke_models["overrides"],
+        ONE_LEVEL,
+        "eval.tracks=4",
+        "executor=local",
+        "eval.workers=2",
+    ]
+    log = tmp_path / "stderr"
+    with log.open("w") as stderr:
+        stage = subprocess.Popen(command, env=env, stdout=subprocess.PIPE, stderr=stderr, text=True)
+    try:
+        assert stage.stdout is not None
+        for line in stage.stdout:  # without a terminal eval prints a line per tenth
+            if line.startswith("eval: 2/20 flights"):
+                break
+        workers = [
+            p for p in psutil.Process(stage.pid).children() if "spawn_main" in " ".join(p.cmdline())
+        ]
+        assert len(workers) == 2, workers
+        workers[0].kill()  # 18 flights left for two workers: it was flying one
+        stage.communicate(timeout=60)
+    finally:
+        stage.kill()
+    last = log.read_text().strip().splitlines()[-1]
+    assert stage.returncode == 2, last
+    assert last.startswith("error: a worker process") and "exit code -9" in last, last
+    assert latest_eval(uri).info.status == "FAILED"
+    subprocess.run(command, env=env, check=True, capture_output=True)
+    rerun = latest_eval(uri)
+    assert rerun.info.status == "FINISHED"
+    assert len(flights_csv(uri, rerun.info.run_id)) == 20
 
 
 def _no_world() -> None:
