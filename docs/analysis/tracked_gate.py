@@ -19,13 +19,13 @@ import torch
 
 from pipeline.config import load_config, project_path, to_python
 from pipeline.data.normalisation import RangeNormaliser
-from pipeline.data.schema import heldout_name, open_dataset, require_dataset
+from pipeline.data.schema import heldout_name, require_dataset
 from pipeline.models import payloads, store
 from pipeline.models.cmvae import GATE_OUTPUTS
 from pipeline.models.gate_tracker import GateTracker
-from pipeline.models.vae_module import PICTURE_SUBSETS, gate_pose_mae, predict_targets
+from pipeline.models.vae_module import PICTURE_SUBSETS, gate_pose_mae
 from pipeline.sim.geometry import GATE_POSE_FIELDS
-from pipeline.stages.train_vae import flight_frame_errors
+from pipeline.stages.train_vae import flight_frame_errors, predict_flight_frames
 
 SUBSETS = ("", *PICTURE_SUBSETS)
 
@@ -55,7 +55,8 @@ def main(run_id: str | None, errors: list[float], overrides: list[str]) -> dict:
         path = require_dataset(
             project_path(cfg.paths.datasets), "policy", size, cfg.scale.name, name
         )
-        metrics = flight_frame_errors(cfg, model, gate_norm, path, name)
+        frames = predict_flight_frames(cfg, model, path)
+        metrics = flight_frame_errors(cfg, frames, gate_norm, name)
         print(f"{name}: r (m), theta, psi, phi (deg)")
         for subset in SUBSETS:
             share = metrics.get(f"{name}{subset}_fraction", 1.0)
@@ -66,20 +67,14 @@ def main(run_id: str | None, errors: list[float], overrides: list[str]) -> dict:
                 values = " / ".join(f"{metrics[key.format(f)]:.2f}" for f in GATE_POSE_FIELDS)
                 label = f"{subset.lstrip('_') or 'all'}, {source.rstrip('_') or 'per frame'}"
                 print(f"  {label:<28} {share:6.1%}  {values}")
-        with open_dataset(path, "policy", size) as file:
-            images = torch.from_numpy(file["images"][:])
-            label = torch.from_numpy(file["gate_pose"][:])
-            states, episodes, steps = file["state"][:], file["episode"][:], file["step"][:]
-        estimate = gate_norm.denormalise(predict_targets(model, images)[:, :GATE_OUTPUTS])
+        estimate = gate_norm.denormalise(frames.estimates[:, :GATE_OUTPUTS]).double().numpy()
         odometry = {}
         for error in errors:
-            held = tracker.track_flights(
-                estimate.double().numpy(), misjudged(states, episodes, error), episodes, steps
-            )
+            states = misjudged(frames.states, frames.episodes, error)
+            held = tracker.track_flights(estimate, states, frames.episodes, frames.steps)
             normalised = gate_norm.normalise(torch.from_numpy(held))
-            odometry[error] = {
-                k: float(v) for k, v in gate_pose_mae(normalised, label, gate_norm).items()
-            }
+            mae = gate_pose_mae(normalised, frames.gate_pose, gate_norm)
+            odometry[error] = {k: float(v) for k, v in mae.items()}
             values = " / ".join(f"{odometry[error][f]:.2f}" for f in GATE_POSE_FIELDS)
             print(f"  all, tracked, odometry {error:+.0%} of distance   {values}")
         out[name] = {"stage": metrics, "odometry": odometry}

@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import math
 import tempfile
+from dataclasses import dataclass
 from itertools import pairwise
 from pathlib import Path
 
@@ -191,7 +192,7 @@ def log_flight_frame_errors(cfg: DictConfig, model: CMVAE, gate_norm) -> None:
         name = heldout_name(rn, hn)
         path = require_dataset(directory, "policy", size, cfg.scale.name, name)
         tracking.log_dataset(path, content_hash(path), "validation")
-        metrics = flight_frame_errors(cfg, model, gate_norm, path, name)
+        metrics = flight_frame_errors(cfg, predict_flight_frames(cfg, model, path), gate_norm, name)
         mlflow.log_metrics(metrics)
         print(
             f"train-vae: gate-pose MAE on {name} flight frames:",
@@ -199,8 +200,36 @@ def log_flight_frame_errors(cfg: DictConfig, model: CMVAE, gate_norm) -> None:
         )
 
 
+@dataclass(frozen=True)
+class FlightFrames:
+    """One labelled set of frames met in flight, with the CM-VAE's outputs on them."""
+
+    estimates: torch.Tensor  # `predict_targets`: the normalised gate pose, then any attitude
+    gate_pose: torch.Tensor
+    attitude: torch.Tensor
+    states: np.ndarray
+    episodes: np.ndarray
+    steps: np.ndarray
+
+
+def predict_flight_frames(cfg: DictConfig, model: CMVAE, path: Path) -> FlightFrames:
+    """The CM-VAE run once over a labelled set's frames (`flight_frame_errors` and the
+    analyses that track its estimates again share this)."""
+    size = (cfg.sim.camera.height, cfg.sim.camera.width)
+    with open_dataset(path, "policy", size) as file:
+        images = torch.from_numpy(file["images"][:])
+        return FlightFrames(
+            estimates=predict_targets(model, images),
+            gate_pose=torch.from_numpy(file["gate_pose"][:]),
+            attitude=torch.from_numpy(read_column(file, "attitude")),
+            states=file["state"][:],
+            episodes=file["episode"][:],
+            steps=file["step"][:],
+        )
+
+
 def flight_frame_errors(
-    cfg: DictConfig, model: CMVAE, gate_norm, path: Path, name: str
+    cfg: DictConfig, frames: FlightFrames, gate_norm, name: str
 ) -> dict[str, float]:
     """Gate-pose error on the frames met in flight of one labelled set: `<name>_gate_mae_<field>`
     (m, deg), the same on the frames whose next gate is inside `collect.perception.in_view` of
@@ -213,14 +242,9 @@ def flight_frame_errors(
     the r error per band of true distance (`vae.distance_bands_m`:
     `<name>_gate_mae_r_<low>-<high>m`, `<name>_fraction_<low>-<high>m`), and with
     `vae.decode_attitude` the roll and pitch error (`<name>_attitude_mae_<field>`)."""
-    size = (cfg.sim.camera.height, cfg.sim.camera.width)
     fov = math.radians(cfg.sim.camera.fov_deg)
-    with open_dataset(path, "policy", size) as file:
-        images = torch.from_numpy(file["images"][:])
-        gate_pose = torch.from_numpy(file["gate_pose"][:])
-        attitude = torch.from_numpy(read_column(file, "attitude"))
-        flights = (file["state"][:], file["episode"][:], file["step"][:])
-    estimates = predict_targets(model, images)
+    estimates, gate_pose, attitude = frames.estimates, frames.gate_pose, frames.attitude
+    flights = (frames.states, frames.episodes, frames.steps)
     predicted = estimates[:, :GATE_OUTPUTS]
     tracker = GateTracker(**to_python(cfg.vae.tracker))
     held = tracker.track_flights(gate_norm.denormalise(predicted).double().numpy(), *flights)
@@ -243,7 +267,7 @@ def flight_frame_errors(
     metrics = {
         f"{name}_{source}gate_mae_{field}{suffix}": float(error)
         for source, estimate in sources.items()
-        for suffix, rows in {"": torch.ones(len(images), dtype=torch.bool), **subsets}.items()
+        for suffix, rows in {"": torch.ones(len(gate_pose), dtype=torch.bool), **subsets}.items()
         if rows.any()
         for field, error in gate_pose_mae(estimate[rows], gate_pose[rows], gate_norm).items()
     }
@@ -258,7 +282,7 @@ def flight_frame_errors(
         if rows.any():
             errors = gate_pose_mae(predicted[rows], gate_pose[rows], gate_norm)
             metrics[f"{name}_gate_mae_r_{band}"] = float(errors["r"])
-    if model.decode_attitude:
+    if estimates.shape[1] > GATE_OUTPUTS:  # vae.decode_attitude
         tilt = attitude_mae(estimates[:, GATE_OUTPUTS:], attitude)
         metrics.update({f"{name}_attitude_mae_{k}": float(v) for k, v in tilt.items()})
     return metrics
