@@ -218,14 +218,14 @@ def predict_flight_frames(cfg: DictConfig, model: CMVAE, path: Path) -> FlightFr
     size = (cfg.sim.camera.height, cfg.sim.camera.width)
     with open_dataset(path, "policy", size) as file:
         images = torch.from_numpy(file["images"][:])
-        return FlightFrames(
-            estimates=predict_targets(model, images),
-            gate_pose=torch.from_numpy(file["gate_pose"][:]),
-            attitude=torch.from_numpy(read_column(file, "attitude")),
-            states=file["state"][:],
-            episodes=file["episode"][:],
-            steps=file["step"][:],
-        )
+        columns = {
+            "gate_pose": torch.from_numpy(file["gate_pose"][:]),
+            "attitude": torch.from_numpy(read_column(file, "attitude")),
+            "states": file["state"][:],
+            "episodes": file["episode"][:],
+            "steps": file["step"][:],
+        }
+    return FlightFrames(estimates=predict_targets(model, images), **columns)
 
 
 def flight_frame_errors(
