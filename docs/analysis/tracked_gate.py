@@ -23,11 +23,9 @@ from pipeline.data.schema import heldout_name, require_dataset
 from pipeline.models import payloads, store
 from pipeline.models.cmvae import GATE_OUTPUTS
 from pipeline.models.gate_tracker import GateTracker
-from pipeline.models.vae_module import PICTURE_SUBSETS, gate_pose_mae
+from pipeline.models.vae_module import gate_pose_mae, logged_flight_errors
 from pipeline.sim.geometry import GATE_POSE_FIELDS
 from pipeline.stages.train_vae import flight_frame_errors, predict_flight_frames
-
-SUBSETS = ("", *PICTURE_SUBSETS)
 
 
 def misjudged(states: np.ndarray, episodes: np.ndarray, error: float) -> np.ndarray:
@@ -58,15 +56,10 @@ def main(run_id: str | None, errors: list[float], overrides: list[str]) -> dict:
         frames = predict_flight_frames(cfg, model, path)
         metrics = flight_frame_errors(cfg, frames, gate_norm, name)
         print(f"{name}: r (m), theta, psi, phi (deg)")
-        for subset in SUBSETS:
-            share = metrics.get(f"{name}{subset}_fraction", 1.0)
-            for source in ("", "tracked_"):
-                key = f"{name}_{source}gate_mae_{{}}{subset}"
-                if key.format("r") not in metrics:
-                    continue
-                values = " / ".join(f"{metrics[key.format(f)]:.2f}" for f in GATE_POSE_FIELDS)
-                label = f"{subset.lstrip('_') or 'all'}, {source.rstrip('_') or 'per frame'}"
-                print(f"  {label:<28} {share:6.1%}  {values}")
+        for subset, share, source, maes in logged_flight_errors(metrics, name):
+            values = " / ".join(f"{mae:.2f}" for mae in maes)
+            label = f"{subset.lstrip('_') or 'all'}, {source.rstrip('_') or 'per frame'}"
+            print(f"  {label:<28} {share:6.1%}  {values}")
         estimate = gate_norm.denormalise(frames.estimates[:, :GATE_OUTPUTS]).double().numpy()
         odometry = {}
         for error in errors:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from typing import Any
 
 import lightning as L
@@ -40,6 +41,22 @@ def picture_subsets(in_picture: torch.Tensor) -> dict[str, torch.Tensor]:
     in the picture (`sim.geometry.gate_frame_in_picture`): all of it, part of it, none."""
     masks = (in_picture == 1.0, (in_picture > 0.0) & (in_picture < 1.0), in_picture == 0.0)
     return dict(zip(PICTURE_SUBSETS, masks, strict=True))
+
+
+def logged_flight_errors(
+    metrics: Mapping[str, float], name: str
+) -> list[tuple[str, float, str, list[float]]]:
+    """(picture subset suffix, its share, "" or "tracked_", [r, theta, psi, phi]) for every
+    error of one held-out set that train-vae logged (`<name>_[tracked_]gate_mae_<field>
+    [<subset>]`, `train_vae.flight_frame_errors`), all frames first, then `PICTURE_SUBSETS`."""
+    rows = []
+    for subset in ("", *PICTURE_SUBSETS):
+        share = metrics.get(f"{name}{subset}_fraction", 1.0)
+        for source in ("", "tracked_"):
+            keys = [f"{name}_{source}gate_mae_{f}{subset}" for f in GATE_POSE_FIELDS]
+            if all(k in metrics for k in keys):
+                rows.append((subset, share, source, [metrics[k] for k in keys]))
+    return rows
 
 
 def attitude_mae(predicted: torch.Tensor, true: torch.Tensor) -> dict[str, torch.Tensor]:

@@ -31,7 +31,7 @@ from pipeline.config import ensure_writable_dir, load_config, project_path, to_p
 from pipeline.data.schema import heldout_name
 from pipeline.errors import StageInputError
 from pipeline.models.predictive import STUDY_KINDS, study_kinds
-from pipeline.models.vae_module import PICTURE_SUBSETS
+from pipeline.models.vae_module import PICTURE_SUBSETS, logged_flight_errors
 from pipeline.sim.geometry import GATE_POSE_FIELDS
 
 STYLE = """
@@ -301,17 +301,14 @@ def section_perception(page: Page, cfg: DictConfig) -> None:
         "angles in deg) on the labelled held-out flights, never trained on; tracked = the gate "
         "held across each flight's frames on odometry (vae.tracker), which no policy flies on."
     )
-    metrics, rows = run.data.metrics, []
+    frames = {"": "all", **PICTURE_SUBSETS}
+    rows = []
     for rn, hn in to_python(cfg.collect.heldout.levels):
         name = heldout_name(rn, hn)
-        for subset, what in {"": "all", **PICTURE_SUBSETS}.items():
-            share = metrics.get(f"{name}{subset}_fraction", 1.0)
-            for source in ("", "tracked_"):
-                keys = [f"{name}_{source}gate_mae_{f}{subset}" for f in GATE_POSE_FIELDS]
-                if all(k in metrics for k in keys):
-                    how = "tracked" if source else "per frame"
-                    values = [f"{metrics[k]:.2f}" for k in keys]
-                    rows.append([name, what, f"{share:.1%}", how, *values])
+        for subset, share, source, errors in logged_flight_errors(run.data.metrics, name):
+            how = "tracked" if source else "per frame"
+            values = [f"{error:.2f}" for error in errors]
+            rows.append([name, frames[subset], f"{share:.1%}", how, *values])
     goal = to_python(cfg.report.perception_goal)
     rows.append(["goal", "all", "", "", *[f"{goal[f]:g}" for f in GATE_POSE_FIELDS]])
     page.table(["set", "frames", "share", "estimate", *GATE_POSE_FIELDS], rows)
