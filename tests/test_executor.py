@@ -296,7 +296,16 @@ def test_a_local_worker_killed_under_a_unit_fails_the_stage():
 
 STUCK_TERMINATE = """
 import os, threading, time
+import psutil
 from pipeline import executor
+
+
+def dead(pid):
+    try:
+        return psutil.Process(pid).status() == psutil.STATUS_ZOMBIE
+    except psutil.NoSuchProcess:
+        return True
+
 
 executor.TERMINATE_S = 1.0
 # as when Pool.terminate waits for ever on a lock that a worker it killed held (CPython #96995)
@@ -304,7 +313,9 @@ executor._Processes._terminate = lambda self: threading.Event().wait()
 with executor.worker_pool({"executor": "local"}, 2, time.sleep, (0,)) as pool:
     list(pool.imap(time.sleep, [0, 0]))
     workers = pool.workers
-print(len(workers), [w.exitcode for w in workers], flush=True)
+# The exit codes are not read: the pool's own worker handler, still running in this fake, reaps
+# (and replaces) the killed workers beside close(), so a Process may not learn its code.
+print(len(workers), [dead(w.pid) for w in workers], flush=True)
 # A stuck terminate has already run the pool's exit finalizer; this fake one has not, and that
 # finalizer would wait on the killed workers' queue lock at exit.
 os._exit(0)
@@ -320,7 +331,7 @@ def test_a_stuck_pool_terminate_ends_after_its_bound_with_the_workers_killed():
         [sys.executable, "-c", STUCK_TERMINATE], capture_output=True, text=True, timeout=60
     )
     assert done.returncode == 0, done.stderr[-2000:]
-    assert done.stdout.strip() == "2 [-9, -9]", done.stdout
+    assert done.stdout.strip() == "2 [True, True]", done.stdout
 
 
 KILLED_STAGE = """
