@@ -30,7 +30,7 @@ def _batches(steps: int, batch: int) -> DataLoader:
 
 def plain_loop(module: CMVAEModule, loader: DataLoader, bf16: bool) -> tuple[float, float]:
     """Images/s and the fraction of step time spent waiting for the next batch."""
-    opt = module.configure_optimizers()
+    opt = training.adam(module.parameters(), module.lr)  # a schedule leaves the step as it is
     module.train()
     waited, start, images = 0.0, time.perf_counter(), 0
     it = iter(loader)

@@ -22,6 +22,11 @@ class GateHead(StrEnum):
     constrained = "constrained"  # the first four latent dims are the gate pose (Bonatti et al.)
 
 
+class LrSchedule(StrEnum):
+    constant = "constant"  # Adam at vae.lr throughout (Bonatti et al.)
+    cosine = "cosine"  # annealed from vae.lr to 0 over the training's steps
+
+
 # Lightning precision names are not identifiers ("32-true"), hence the functional form:
 # "auto" is bf16-mixed where the hardware has bf16, else 32-true.
 Precision = StrEnum(

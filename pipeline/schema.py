@@ -23,6 +23,7 @@ from pipeline.choices import (
     Decoder,
     Executor,
     GateHead,
+    LrSchedule,
     Pilot,
     PolicyInput,
     PolicyKind,
@@ -279,6 +280,7 @@ class Vae:
     gate_weight: float = MISSING
     decode_attitude: bool = MISSING
     lr: float = MISSING
+    lr_schedule: LrSchedule = MISSING
     batch_size: int = MISSING
     epochs: int = MISSING
     flight_frames: bool = MISSING

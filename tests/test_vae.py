@@ -1,5 +1,6 @@
 """The CM-VAE: maths, shapes, and real smoke-scale training through MLflow."""
 
+import math
 import warnings
 from pathlib import Path
 
@@ -9,6 +10,7 @@ import mlflow
 import numpy as np
 import pytest
 import torch
+from omegaconf import OmegaConf
 from torch.distributions import Normal, kl_divergence
 
 from pipeline import tracking
@@ -17,6 +19,7 @@ from pipeline.data.schema import content_hash
 from pipeline.errors import StageInputError
 from pipeline.models import payloads, store, training
 from pipeline.models.cmvae import CMVAE, ChannelsLastMaxPool, gaussian_kl, vae_loss
+from pipeline.models.vae_module import CMVAEModule
 from pipeline.stages import train_vae
 from tests.conftest import analysis_script, dataset_inputs, tracking_uri
 
@@ -85,6 +88,47 @@ def test_the_attitude_loss_is_its_own_mean_added_with_the_gate_weight():
     torch.testing.assert_close(with_attitude["attitude_mse"], expected)
     torch.testing.assert_close(with_attitude["loss"], without["loss"] + 3.0 * expected)
     torch.testing.assert_close(with_attitude["gate_mse"], without["gate_mse"])
+
+
+class _LearningRates(L.Callback):
+    def __init__(self):
+        self.seen: list[float] = []
+
+    def on_train_batch_start(self, trainer, module, batch, batch_idx):
+        self.seen.append(trainer.optimizers[0].param_groups[0]["lr"])
+
+
+@pytest.mark.parametrize("schedule", ["constant", "cosine"])
+def test_the_learning_rate_follows_its_schedule_step_by_step(schedule):
+    """Against the closed form: lr (1 + cos(pi t / T)) / 2 at step t of T, none of it left
+    after the last step; constant keeps lr."""
+    cfg = load_config(["scale=smoke", f"vae.lr_schedule={schedule}", "vae.decode_attitude=false"])
+    vae = OmegaConf.to_container(cfg.vae)
+    module = CMVAEModule(vae, OmegaConf.to_container(cfg.normalisation.gate_pose))
+    g = torch.Generator().manual_seed(0)
+    images = torch.randint(0, 255, (24, 64, 64, 3), dtype=torch.uint8, generator=g)
+    loader = torch.utils.data.DataLoader(
+        torch.utils.data.TensorDataset(images, torch.rand(24, 4, generator=g) + 1), batch_size=4
+    )
+    rates = _LearningRates()
+    trainer = L.Trainer(
+        max_epochs=2,
+        logger=False,
+        enable_checkpointing=False,
+        enable_progress_bar=False,
+        enable_model_summary=False,
+        callbacks=[rates],
+    )
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        trainer.fit(module, loader)
+    steps = 2 * len(loader)
+    if schedule == "constant":
+        expected = [vae["lr"]] * steps
+    else:
+        expected = [vae["lr"] * (1 + math.cos(math.pi * t / steps)) / 2 for t in range(steps)]
+        assert trainer.optimizers[0].param_groups[0]["lr"] == pytest.approx(0.0, abs=1e-12)
+    assert rates.seen == pytest.approx(expected, rel=1e-9)
 
 
 def test_training_run(smoke_models):

@@ -9,6 +9,7 @@ from typing import Any
 import lightning as L
 import torch
 
+from pipeline.choices import LrSchedule
 from pipeline.data.dataset import images_to_tensor
 from pipeline.data.normalisation import RangeNormaliser, normalised_attitude, physical_attitude
 from pipeline.models.cmvae import CMVAE, vae_loss
@@ -89,6 +90,7 @@ class CMVAEModule(L.LightningModule):
         )
         self.gate_norm = RangeNormaliser.from_cfg(gate_ranges)
         self.beta, self.gate_weight, self.lr = vae["beta"], vae["gate_weight"], vae["lr"]
+        self.lr_schedule = LrSchedule(vae["lr_schedule"])
         self.channels_last = vae["channels_last"]
 
     def _prepare(self, batch) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
@@ -133,4 +135,16 @@ class CMVAEModule(L.LightningModule):
         self.log_dict(metrics, prog_bar=False, on_step=False, on_epoch=True, batch_size=len(x))
 
     def configure_optimizers(self):
-        return adam(self.parameters(), self.lr)
+        """Adam at `lr`, or (cosine) annealed to 0 step by step over the whole fit: at a
+        constant rate the default CM-VAE's validation gate errors move by up to 0.1 m and 0.5
+        deg from one epoch to the next, so which epoch the checkpoint keeps decides part of
+        its error (docs/studies.md, "The CM-VAE's learning rate annealed")."""
+        optimiser = adam(self.parameters(), self.lr)
+        if self.lr_schedule is LrSchedule.constant:
+            return optimiser
+        steps = self.trainer.estimated_stepping_batches
+        annealing = torch.optim.lr_scheduler.CosineAnnealingLR(optimiser, T_max=steps)
+        return {
+            "optimizer": optimiser,
+            "lr_scheduler": {"scheduler": annealing, "interval": "step"},
+        }
