@@ -206,3 +206,22 @@ def pooled_paired_difference(
     return PairedDifference(
         interval.mean, interval.low, interval.high, sign_flip_p_value(stacked, draws, seed)
     )
+
+
+def cluster_ratio_interval(
+    totals: np.ndarray, counts: np.ndarray, draws: int = DRAWS, level: float = LEVEL, seed: int = 0
+) -> Interval:
+    """sum(totals) / sum(counts) with its percentile interval, the clusters drawn with
+    replacement: a mean over frames whose flights (the clusters, each with its frames' total
+    and count) are the independent units, as in the held-out perception sets."""
+    totals, counts = np.asarray(totals, dtype=float), np.asarray(counts, dtype=float)
+    if totals.shape != counts.shape or totals.ndim != 1 or counts.sum() <= 0:
+        raise ValueError(
+            f"need one total and one count per cluster and some counts, got shapes "
+            f"{totals.shape} and {counts.shape}"
+        )
+    drawn = _drawn_track_counts(np.random.default_rng(seed), draws, len(totals))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        ratios = (drawn @ totals) / (drawn @ counts)
+    ratios = ratios[np.isfinite(ratios)]  # draws of only empty clusters have no ratio
+    return _percentile_interval(float(totals.sum() / counts.sum()), ratios, level)

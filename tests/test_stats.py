@@ -4,6 +4,7 @@ import itertools
 
 import numpy as np
 import pytest
+import scipy.stats
 
 from pipeline import stats
 
@@ -123,3 +124,31 @@ def test_cell_means_average_the_trials_of_each_seed_and_track():
         stats.cell_means([(0, 0, 32), (1, 1, 32)])
     with pytest.raises(ValueError, match="no flights"):
         stats.cell_means([])
+
+
+def test_the_cluster_ratio_of_a_constant_is_a_point_interval():
+    interval = stats.cluster_ratio_interval(np.array([2.0, 4.0, 6.0]), np.array([1, 2, 3]))
+    assert (interval.mean, interval.low, interval.high) == (2.0, 2.0, 2.0)
+
+
+def test_the_cluster_ratio_of_equal_clusters_is_scipys_bootstrap_of_their_means():
+    """With every cluster the same size the ratio is the mean of the cluster means, which
+    scipy.stats.bootstrap resamples independently of this code (its own generator)."""
+    rng = np.random.default_rng(3)
+    means = rng.gamma(2.0, 1.0, size=40)
+    counts = np.full(40, 25.0)
+    ours = stats.cluster_ratio_interval(means * counts, counts, draws=20000)
+    theirs = scipy.stats.bootstrap(
+        (means,), np.mean, n_resamples=20000, method="percentile", rng=np.random.default_rng(1)
+    ).confidence_interval
+    assert ours.mean == pytest.approx(means.mean())
+    assert ours.low == pytest.approx(theirs.low, abs=0.03)
+    assert ours.high == pytest.approx(theirs.high, abs=0.03)
+
+
+def test_the_cluster_ratio_weighs_clusters_by_their_frames():
+    interval = stats.cluster_ratio_interval(np.array([10.0, 0.0]), np.array([10.0, 90.0]))
+    assert interval.mean == pytest.approx(0.1)
+    assert 0.0 <= interval.low <= interval.mean <= interval.high <= 1.0
+    with pytest.raises(ValueError, match="one total and one count per cluster"):
+        stats.cluster_ratio_interval(np.array([1.0]), np.array([1.0, 2.0]))

@@ -20,6 +20,7 @@ from pipeline.errors import StageInputError
 from pipeline.models import payloads, store, training
 from pipeline.models.cmvae import CMVAE, ChannelsLastMaxPool, gaussian_kl, vae_loss
 from pipeline.models.vae_module import CMVAEModule
+from pipeline.sim.geometry import GATE_POSE_FIELDS
 from pipeline.stages import train_vae
 from tests.conftest import analysis_script, dataset_inputs, tracking_uri
 
@@ -222,6 +223,26 @@ def test_tracked_gate_script_agrees_with_the_stage(smoke_models):
     read = script.misjudged(states, np.array([0, 0, 1, 1]), 0.2)
     np.testing.assert_allclose(read[:, 0], [1.0, 2.2, 5.0, 7.4])
     np.testing.assert_allclose(read[:, 3:], states[:, 3:])
+
+
+def test_cmvae_pair_script_pairs_the_stages_errors_frame_by_frame(smoke_models):
+    """docs/analysis/cmvae_pair.py reads train-vae's logged errors for each model, per frame
+    and tracked, all frames and the whole-gate ones; a model against itself differs by 0."""
+    script = analysis_script("cmvae_pair")
+    run = f"{smoke_models['uri']}#{smoke_models['vae_run']}"
+    with tracking_uri(smoke_models["uri"]):
+        out = script.main(run, run, [], smoke_models["overrides"])
+        metrics = mlflow.get_run(smoke_models["vae_run"]).data.metrics
+    assert len(out) == 2 * 2 * 2  # two levels x (all, whole gate) x (per frame, tracked)
+    for key, row in out.items():
+        folder_and_name, subset, source = key.split(", ")
+        name = folder_and_name.split(" ")[-1]
+        stage = "tracked_" if source == "tracked" else ""
+        suffix = "_whole_gate" if subset == "whole gate" else ""
+        logged = [metrics[f"{name}_{stage}gate_mae_{f}{suffix}"] for f in GATE_POSE_FIELDS]
+        assert row["a"] == pytest.approx(logged, rel=1e-5), key
+        assert row["b"] == row["a"]
+        assert row["b-a"] == [[0.0, 0.0, 0.0]] * 4
 
 
 def test_checkpoint_round_trip_weights_only(smoke_models):

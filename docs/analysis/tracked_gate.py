@@ -13,19 +13,21 @@ Usage: .venv/bin/python docs/analysis/tracked_gate.py [train-vae RUN] [--odometr
 """
 
 import sys
+from dataclasses import replace
 
 import numpy as np
-import torch
 
 from pipeline.config import load_config, project_path, to_python
 from pipeline.data.normalisation import RangeNormaliser
 from pipeline.data.schema import heldout_name, require_dataset
 from pipeline.models import payloads, store
-from pipeline.models.cmvae import GATE_OUTPUTS
-from pipeline.models.gate_tracker import GateTracker
 from pipeline.models.vae_module import gate_pose_mae, logged_flight_errors
 from pipeline.sim.geometry import GATE_POSE_FIELDS
-from pipeline.stages.train_vae import flight_frame_errors, predict_flight_frames
+from pipeline.stages.train_vae import (
+    flight_frame_errors,
+    predict_flight_frames,
+    tracked_estimates,
+)
 
 
 def misjudged(states: np.ndarray, episodes: np.ndarray, error: float) -> np.ndarray:
@@ -44,7 +46,6 @@ def main(run_id: str | None, errors: list[float], overrides: list[str]) -> dict:
     payload, run_id = store.load_cmvae_payload(cfg, run_id)
     model = payloads.cmvae_from_payload(payload)
     gate_norm = RangeNormaliser.from_cfg(cfg.normalisation.gate_pose)
-    tracker = GateTracker(**to_python(cfg.vae.tracker))
     size = (cfg.sim.camera.height, cfg.sim.camera.width)
     out = {}
     print(f"CM-VAE {run_id[:8]}, vae.tracker {to_python(cfg.vae.tracker)}")
@@ -60,13 +61,11 @@ def main(run_id: str | None, errors: list[float], overrides: list[str]) -> dict:
             values = " / ".join(f"{mae:.2f}" for mae in maes)
             label = f"{subset.lstrip('_') or 'all'}, {source.rstrip('_') or 'per frame'}"
             print(f"  {label:<28} {share:6.1%}  {values}")
-        estimate = gate_norm.denormalise(frames.estimates[:, :GATE_OUTPUTS]).double().numpy()
         odometry = {}
         for error in errors:
             states = misjudged(frames.states, frames.episodes, error)
-            held = tracker.track_flights(estimate, states, frames.episodes, frames.steps)
-            normalised = gate_norm.normalise(torch.from_numpy(held))
-            mae = gate_pose_mae(normalised, frames.gate_pose, gate_norm)
+            held = tracked_estimates(cfg, replace(frames, states=states), gate_norm)
+            mae = gate_pose_mae(held, frames.gate_pose, gate_norm)
             odometry[error] = {k: float(v) for k, v in mae.items()}
             values = " / ".join(f"{odometry[error][f]:.2f}" for f in GATE_POSE_FIELDS)
             print(f"  all, tracked, odometry {error:+.0%} of distance   {values}")

@@ -16,18 +16,23 @@ from pipeline.models.cmvae import CMVAE, vae_loss
 from pipeline.models.training import adam
 from pipeline.sim.geometry import GATE_POSE_FIELDS
 
+GATE_POSE_UNITS = torch.tensor([1.0, *(3 * [180.0 / math.pi])])  # to m and deg
+
+
+def gate_pose_abs_errors(
+    predicted: torch.Tensor, true: torch.Tensor, gate_norm: RangeNormaliser
+) -> torch.Tensor:
+    """Absolute error of normalised predictions against physical labels, a row per frame and
+    a column per gate-pose field: r in metres, the angles in degrees."""
+    return (gate_norm.denormalise(predicted.float()) - true.float()).abs() * GATE_POSE_UNITS
+
 
 def gate_pose_mae(
     predicted: torch.Tensor, true: torch.Tensor, gate_norm: RangeNormaliser
 ) -> dict[str, torch.Tensor]:
-    """Mean absolute error per gate-pose field of normalised predictions against physical
-    labels: r in metres, the angles in degrees."""
-    error = (gate_norm.denormalise(predicted.float()) - true.float()).abs()
-    out = {}
-    for k, name in enumerate(GATE_POSE_FIELDS):
-        scale = 1.0 if name == "r" else 180.0 / math.pi
-        out[name] = error[:, k].mean() * scale
-    return out
+    """Mean of `gate_pose_abs_errors` per field."""
+    error = gate_pose_abs_errors(predicted, true, gate_norm).mean(0)
+    return dict(zip(GATE_POSE_FIELDS, error, strict=True))
 
 
 PICTURE_SUBSETS = {  # metric suffix: which frames, by how much of the next gate is drawn

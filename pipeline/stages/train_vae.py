@@ -228,6 +228,36 @@ def predict_flight_frames(cfg: DictConfig, model: CMVAE, path: Path) -> FlightFr
     return FlightFrames(estimates=predict_targets(model, images), **columns)
 
 
+def tracked_estimates(cfg: DictConfig, frames: FlightFrames, gate_norm) -> torch.Tensor:
+    """The normalised gate-pose estimates with the gate held across each flight's frames on
+    the vehicle's odometry (`vae.tracker`)."""
+    tracker = GateTracker(**to_python(cfg.vae.tracker))
+    predicted = gate_norm.denormalise(frames.estimates[:, :GATE_OUTPUTS]).double().numpy()
+    held = tracker.track_flights(predicted, frames.states, frames.episodes, frames.steps)
+    return gate_norm.normalise(torch.from_numpy(held))
+
+
+def frame_subsets(cfg: DictConfig, frames: FlightFrames) -> dict[str, torch.Tensor]:
+    """Masks of the frames whose next gate's centre is inside `collect.perception.in_view` of
+    the field of view (`_in_view`), then `PICTURE_SUBSETS` (how much of the gate's frame is in
+    the picture: `sim.geometry.gate_frame_in_picture`)."""
+    fov = math.radians(cfg.sim.camera.fov_deg)
+    gate_pose = frames.gate_pose.numpy()
+    in_view = torch.tensor(
+        [gate_in_view(g, fov, cfg.collect.perception.in_view) for g in gate_pose]
+    )
+    in_picture = gate_frame_in_picture(
+        gate_pose,
+        frames.attitude.numpy(),
+        cfg.track.gate.opening,
+        cfg.track.gate.bar,
+        fov,
+        cfg.sim.camera.width / cfg.sim.camera.height,
+        cfg.sim.camera.forward_offset,
+    )
+    return {"_in_view": in_view, **picture_subsets(torch.from_numpy(in_picture))}
+
+
 def flight_frame_errors(
     cfg: DictConfig, frames: FlightFrames, gate_norm, name: str
 ) -> dict[str, float]:
@@ -242,28 +272,10 @@ def flight_frame_errors(
     the r error per band of true distance (`vae.distance_bands_m`:
     `<name>_gate_mae_r_<low>-<high>m`, `<name>_fraction_<low>-<high>m`), and with
     `vae.decode_attitude` the roll and pitch error (`<name>_attitude_mae_<field>`)."""
-    fov = math.radians(cfg.sim.camera.fov_deg)
     estimates, gate_pose, attitude = frames.estimates, frames.gate_pose, frames.attitude
-    flights = (frames.states, frames.episodes, frames.steps)
     predicted = estimates[:, :GATE_OUTPUTS]
-    tracker = GateTracker(**to_python(cfg.vae.tracker))
-    held = tracker.track_flights(gate_norm.denormalise(predicted).double().numpy(), *flights)
-    sources = {"": predicted, "tracked_": gate_norm.normalise(torch.from_numpy(held))}
-    in_view = torch.tensor(
-        [gate_in_view(g, fov, cfg.collect.perception.in_view) for g in gate_pose.numpy()]
-    )
-    in_picture = torch.from_numpy(
-        gate_frame_in_picture(
-            gate_pose.numpy(),
-            attitude.numpy(),
-            cfg.track.gate.opening,
-            cfg.track.gate.bar,
-            fov,
-            cfg.sim.camera.width / cfg.sim.camera.height,
-            cfg.sim.camera.forward_offset,
-        )
-    )
-    subsets = {"_in_view": in_view, **picture_subsets(in_picture)}
+    sources = {"": predicted, "tracked_": tracked_estimates(cfg, frames, gate_norm)}
+    subsets = frame_subsets(cfg, frames)
     metrics = {
         f"{name}_{source}gate_mae_{field}{suffix}": float(error)
         for source, estimate in sources.items()
