@@ -16,6 +16,7 @@ paths.datasets.
 """
 
 import json
+import os
 import sys
 
 import numpy as np
@@ -60,9 +61,18 @@ def paired(a: np.ndarray, b: np.ndarray, episodes: np.ndarray) -> list[stats.Int
     ]
 
 
+USER_STORE = os.environ.get("MLFLOW_TRACKING_URI")
+
+
 def load(spec: str, overrides: list[str]):
+    """The CM-VAE of `[STORE#]RUN`. mlflow.set_tracking_uri also sets MLFLOW_TRACKING_URI,
+    which wins over the config, so the variable is set (or restored) for each store."""
     uri, _, run = spec.rpartition("#")
-    cfg = load_config([*overrides, *([f"tracking.uri={uri}"] if uri else [])])
+    if uri or USER_STORE:
+        os.environ["MLFLOW_TRACKING_URI"] = uri or USER_STORE
+    else:
+        os.environ.pop("MLFLOW_TRACKING_URI", None)
+    cfg = load_config(overrides)
     payload, run_id = store.load_cmvae_payload(cfg, run)
     return payloads.cmvae_from_payload(payload), run_id
 
