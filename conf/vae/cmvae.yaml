@@ -13,7 +13,7 @@ decode_attitude: true    # beyond the paper: the gate head also estimates the ca
                          # level-frame commands depend on (docs/results-history.md, "The attitude
                          # inside z")
 lr: 0.001
-lr_schedule: constant   # constant | cosine (annealed to 0 over the training's steps; docs/studies.md,
+lr_schedule: constant    # constant | cosine (annealed to 0 over the training's steps; docs/studies.md,
                          # "The CM-VAE's learning rate annealed")
 batch_size: 64
 epochs: 12

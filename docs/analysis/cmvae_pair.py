@@ -28,25 +28,24 @@ from pipeline.data.schema import heldout_name, require_dataset
 from pipeline.models import payloads, store
 from pipeline.models.vae_module import gate_pose_abs_errors
 from pipeline.sim.geometry import GATE_POSE_FIELDS
-from pipeline.stages.train_vae import frame_subsets, predict_flight_frames, tracked_estimates
+from pipeline.stages.train_vae import (
+    FlightFrames,
+    frame_subsets,
+    predict_flight_frames,
+    tracked_estimates,
+)
 
-SUBSETS = {"all": None, "whole gate": "_whole_gate"}
 
-
-def frame_errors(cfg, model, path, gate_norm) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    """{"per frame" | "tracked": (absolute errors (frames, 4) in m and deg, flight ids)}, and
-    "masks": the frame subsets."""
-    frames = predict_flight_frames(cfg, model, path)
+def frame_errors(cfg, frames: FlightFrames, gate_norm) -> dict[str, np.ndarray]:
+    """{"per frame" | "tracked": absolute errors (frames, 4) in m and deg}."""
     estimates = {
         "per frame": frames.estimates[:, : len(GATE_POSE_FIELDS)],
         "tracked": tracked_estimates(cfg, frames, gate_norm),
     }
-    out = {
+    return {
         source: gate_pose_abs_errors(estimate, frames.gate_pose, gate_norm).double().numpy()
         for source, estimate in estimates.items()
     }
-    masks = {name: key and frame_subsets(cfg, frames)[key].numpy() for name, key in SUBSETS.items()}
-    return {"errors": out, "episodes": np.asarray(frames.episodes), "masks": masks}
 
 
 def paired(a: np.ndarray, b: np.ndarray, episodes: np.ndarray) -> list[stats.Interval]:
@@ -90,13 +89,19 @@ def main(spec_a: str, spec_b: str, sets: list[str], overrides: list[str]) -> dic
         for rn, hn in set_cfg.collect.heldout.levels:
             name = heldout_name(rn, hn)
             path = require_dataset(project_path(directory), "policy", size, cfg.scale.name, name)
-            a = frame_errors(set_cfg, model_a, path, gate_norm)
-            b = frame_errors(set_cfg, model_b, path, gate_norm)
-            for subset, mask in a["masks"].items():
-                rows = np.ones(len(a["episodes"]), bool) if mask is None else mask
-                for source in a["errors"]:
-                    ea, eb = a["errors"][source][rows], b["errors"][source][rows]
-                    diff = paired(ea, eb, a["episodes"][rows])
+            frames_a = predict_flight_frames(set_cfg, model_a, path)
+            frames_b = predict_flight_frames(set_cfg, model_b, path)
+            a = frame_errors(set_cfg, frames_a, gate_norm)
+            b = frame_errors(set_cfg, frames_b, gate_norm)
+            episodes = np.asarray(frames_a.episodes)
+            subsets = {  # the same labels, so the same frames for both models
+                "all": np.ones(len(episodes), bool),
+                "whole gate": frame_subsets(set_cfg, frames_a)["_whole_gate"].numpy(),
+            }
+            for subset, rows in subsets.items():
+                for source in a:
+                    ea, eb = a[source][rows], b[source][rows]
+                    diff = paired(ea, eb, episodes[rows])
                     key = f"{directory} {name}, {subset}, {source}"
                     out[key] = {
                         "a": ea.mean(0).tolist(),
