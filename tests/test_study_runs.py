@@ -60,6 +60,9 @@ MENDED_HEAD = ("6f2bfe2b", "b7a1eb80", "543d80be")  # the head fit at beta = 1 o
 MENDED_HEAD_CAUTION = "9ce50133"  # the cautious model and its control on MENDED_HEAD[0] (seed 6)
 TABLE1_RUNS = ("1f29474f", "2b4380db")  # the paper's levels: old members, then mended ones
 BC_BY_CM_VAE = (SEED_6["paper"], "dd3a12f2", "a286f485")
+# BC alone on the CM-VAEs of "The CM-VAE's learning rate annealed", seeds 0, 1 and 2: each
+# cosine-annealed training's study beside its constant-rate pair's
+ANNEALED_BC = ("19f8b4d4,b737dbf8", "0c1a9aa1,7c1c9a5c", "8ca9acc3,f948700d")
 JOINT_FIT_BY_CM_VAE = (SEED_6["beta"], "1a1e07ff", "ce329ffb")
 
 
@@ -82,6 +85,7 @@ def test_the_study_runs_cited_are_kept_whole():
         *MENDED_INIT,
         *MENDED_HEAD,
         MENDED_HEAD_CAUTION,
+        *(run for pair in ANNEALED_BC for run in pair.split(",")),
     }
     assert cited <= {p.parent.name for p in RUNS}
     for flights in RUNS:
@@ -1043,6 +1047,24 @@ def pooled_lines(first: str, second: str) -> tuple[str, str]:
             ),
             id="mended-head-cautious-control-by-training",
         ),
+        pytest.param(
+            "BC",
+            "BC",
+            ANNEALED_BC,
+            (
+                "(2,3) 19f8b4d4,b737dbf8: 29.97 - 27.90 = +2.07 [-0.37, +5.50], p 0.0352",
+                "(2,3) 0c1a9aa1,7c1c9a5c: 29.15 - 28.07 = +1.08 [-0.15, +4.47], p 0.2507",
+                "(2,3) 8ca9acc3,f948700d: 30.03 - 26.78 = +3.25 [+0.00, +7.85], p 0.0047",
+                "(2.5,3.5) 0c1a9aa1,7c1c9a5c: 21.82 - 24.40 = -2.58 [-7.95, +1.77], p 0.0497",
+                *pooled_lines(
+                    "29.72 - 27.58 = +2.13 [-0.02, +5.42], p 0.0002 (180 cells), "
+                    "p 0.0039 by training (0 of 9 below zero)",
+                    "23.47 - 23.08 = +0.39 [-3.58, +3.92], p 0.5554 (180 cells), "
+                    "p 0.7344 by training (3 of 9 below zero)",
+                ),
+            ),
+            id="annealed-cm-vae-bc",
+        ),
     ],
 )
 def test_the_pools_over_cm_vaes_cited_follow_from_the_kept_flights(
@@ -1057,7 +1079,8 @@ def test_the_pools_over_cm_vaes_cited_follow_from_the_kept_flights(
     and against BC on the seed-4000 tracks. beta = 1 over seeds 3 and 5, then 6, 3 and 5:
     BCE-UI5 against the paper's loss and BC (and the paper's loss against BC over the same
     trainings); the cautious model and its control against BC, the beta = 1 BCE-UI5, each other
-    and (over two) the cautious model on the paper's loss."""
+    and (over two) the cautious model on the paper's loss. BC on the cosine-annealed CM-VAEs
+    against BC on their constant-rate pairs, seeds 0, 1 and 2."""
     sources = [kept_pair(pair) for pair in runs]
     analysis_script("paired_studies").pooled(model_a, model_b, sources)
     printed = capsys.readouterr().out
@@ -1196,3 +1219,24 @@ def test_the_failures_beyond_training_cited_follow_from_the_kept_flights(failure
     for level, figures in cited.items():
         d, _, _ = result["pooled"][(level, "beyond")]
         assert [d.mean, d.low, d.high, d.p_value] == pytest.approx(figures, abs=6e-4)
+
+
+@pytest.mark.parametrize(
+    "side, cited",
+    [
+        (0, {"(2,3)": (0, 16, 3), "(2.5,3.5)": (0, 31, 28)}),  # cosine-annealed CM-VAEs
+        (1, {"(2,3)": (1, 24, 7), "(2.5,3.5)": (0, 39, 26)}),  # their constant-rate pairs
+    ],
+    ids=["cosine", "constant"],
+)
+def test_the_annealed_cm_vaes_failure_classes_cited_follow_from_the_kept_flights(side, cited):
+    """docs/studies.md's counts of BC's failed flights on the three CM-VAE pairs of "The
+    annealed CM-VAE flown", within the training tracks' steps, beyond them in height, in radius
+    only: every one but one beyond the steps, and every height failure an undershoot."""
+    script = analysis_script("failures_beyond_training")
+    runs = [RUNS[0].parents[1] / pair.split(",")[side] for pair in ANNEALED_BC]
+    counts = script.main("BC", "BC", runs)["counts"]
+    for level, failed in cited.items():
+        assert tuple(counts[("BC", level)][c][1] for c in script.CLASSES) == failed
+        height = counts[("BC", level)]["height"]
+        assert height[2] == height[1]
