@@ -31,6 +31,7 @@ def _batches(steps: int, batch: int) -> DataLoader:
 def plain_loop(module: CMVAEModule, loader: DataLoader, bf16: bool) -> tuple[float, float]:
     """Images/s and the fraction of step time spent waiting for the next batch."""
     opt = training.adam(module.parameters(), module.lr)  # a schedule leaves the step as it is
+    module.trainer = None  # a fit before this one left its trainer, whose loop `self.log` needs
     module.train()
     waited, start, images = 0.0, time.perf_counter(), 0
     it = iter(loader)
@@ -68,6 +69,24 @@ def lightning_fit(module: CMVAEModule, loader: DataLoader, bf16: bool) -> float:
     return len(loader) * loader.batch_size / (time.perf_counter() - start)
 
 
+def plain_and_lightning_in_turns(
+    module: CMVAEModule, loader: DataLoader, bf16: bool, repeats: int
+) -> tuple[dict[str, list[float]], list[float]]:
+    """Images/s of the plain loop and of Lightning's fit, taking turns (so that the machine's
+    drift between them does not enter their ratio), and the plain loop's data-wait fractions."""
+    waits: list[float] = []
+
+    def plain() -> float:
+        rate, waited = plain_loop(module, loader, bf16)
+        waits.append(waited)
+        return rate
+
+    rates = take_turns(
+        {"plain": plain, "lightning": lambda: lightning_fit(module, loader, bf16)}, repeats
+    )
+    return rates, waits
+
+
 def vae(vae_cfg: dict, gate_ranges: dict, repeats: int = 3) -> dict[str, float]:
     """Images per second of the two decoders in fp32 and in bf16 with channels-last, and of the
     configured CM-VAE as `make train-vae` resolves it here (`vae.precision=auto`: bf16 only on
@@ -92,15 +111,12 @@ def vae(vae_cfg: dict, gate_ranges: dict, repeats: int = 3) -> dict[str, float]:
         if channels_last:
             module = module.to(memory_format=torch.channels_last)
         plain_loop(module, _batches(3, 64), bf16)  # warm-up
-        plain = [plain_loop(module, loader, bf16) for _ in range(repeats)]
-        light = [lightning_fit(module, loader, bf16) for _ in range(repeats)]
+        rates, waits = plain_and_lightning_in_turns(module, loader, bf16, repeats)
         tag = f"vae_{name}"
-        out[f"{tag}_plain_img_per_s"] = statistics.median(p[0] for p in plain)
-        out[f"{tag}_lightning_img_per_s"] = statistics.median(light)
-        out[f"{tag}_lightning_overhead"] = (
-            1 - out[f"{tag}_lightning_img_per_s"] / out[f"{tag}_plain_img_per_s"]
-        )
-        out[f"{tag}_data_wait_fraction"] = statistics.median(p[1] for p in plain)
+        out[f"{tag}_plain_img_per_s"] = statistics.median(rates["plain"])
+        out[f"{tag}_lightning_img_per_s"] = statistics.median(rates["lightning"])
+        out[f"{tag}_lightning_overhead"] = 1 - median_ratio(rates["lightning"], rates["plain"])
+        out[f"{tag}_data_wait_fraction"] = statistics.median(waits)
     out["vae_default_is_bf16"] = float(resolved)
     out["vae_default_vs_fp32_reference"] = (
         out["vae_default_lightning_img_per_s"] / out["vae_reference_fp32_lightning_img_per_s"]

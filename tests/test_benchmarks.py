@@ -24,6 +24,29 @@ def test_the_training_benchmark_batches_fit_the_configured_cm_vae(decode_attitud
     assert images_per_s > 0 and 0 <= waited < 1
 
 
+def test_the_plain_loop_and_lightning_take_turns_on_the_same_module(monkeypatch):
+    """The Lightning-overhead rows time the two loops round by round (the machine drifts
+    between them otherwise), and the plain loop's data waits come back with its rates."""
+    cfg = load_config([])
+    module = CMVAEModule(
+        OmegaConf.to_container(cfg.vae), OmegaConf.to_container(cfg.normalisation.gate_pose)
+    )
+    order = []
+    for name in ("plain_loop", "lightning_fit"):
+        inner = getattr(training_speed, name)
+        monkeypatch.setattr(
+            training_speed,
+            name,
+            lambda *args, inner=inner, name=name: order.append(name) or inner(*args),
+        )
+    rates, waits = training_speed.plain_and_lightning_in_turns(
+        module, training_speed._batches(1, 4), False, repeats=2
+    )
+    assert order == ["plain_loop", "lightning_fit"] * 2
+    assert len(rates["plain"]) == len(rates["lightning"]) == len(waits) == 2
+    assert min(rates["plain"] + rates["lightning"]) > 0 and all(0 <= w < 1 for w in waits)
+
+
 def test_a_batch_without_attitude_is_a_one_line_error():
     cfg = load_config(["vae.decode_attitude=true"])
     module = CMVAEModule(
